@@ -1,0 +1,86 @@
+"""The ``tabletscreen`` command line (DESIGN.md 4.5).
+
+User errors (:class:`~screening.errors.UserError`, and the solver's
+:class:`~solver.errors.ParameterError`) become one line on stderr and exit code 1.
+"""
+
+from __future__ import annotations
+
+import sys
+from functools import wraps
+
+import click
+
+from solver.errors import ParameterError
+
+from . import __version__
+from .errors import UserError
+
+MPA = 1e6
+
+
+def _user_errors(fn):
+    @wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except (UserError, ParameterError) as exc:
+            click.echo(f"tabletscreen: error: {exc}", err=True)
+            sys.exit(1)
+
+    return wrapper
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="tabletscreen")
+def main():
+    """Screen tablet formulations with density-dependent Drucker-Prager Cap simulations.
+
+    Stresses on the command line are in MPa, lengths in mm; files are in SI units.
+    """
+
+
+@main.command()
+@click.argument("card", type=click.Path(dir_okay=False))
+@click.option("--model", type=click.Choice(["point", "column", "fem"]), default="point",
+              show_default=True, help="Fidelity level.")
+@click.option("--mesh", default="standard", show_default=True,
+              help="FEM mesh: coarse, standard, fine or NRxNZ.")
+@click.option("--press", "press_file", type=click.Path(dir_okay=False), default=None,
+              help="Press and tooling description (TOML).")
+@click.option("--friction", type=float, default=None, help="Die-wall friction coefficient.")
+@click.option("--single-ended", is_flag=True, help="Only the upper punch moves.")
+@click.option("--to-density", type=float, default=None, help="Target in-die relative density.")
+@click.option("--to-pressure", type=float, default=None, help="Target punch pressure, MPa.")
+@click.option("--no-unload", is_flag=True, help="Stop at the end of loading.")
+@click.option("--eject", is_flag=True, help="Also eject the tablet.")
+@click.option("--increments", type=int, default=200, show_default=True,
+              help="Loading increments.")
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
+              help="Result file (netCDF).")
+@_user_errors
+def simulate(card, model, mesh, press_file, friction, single_ended, to_density, to_pressure,
+             no_unload, eject, increments, output):
+    """Simulate die compaction of the formulation CARD."""
+    from .simulate import simulate_card
+
+    if (to_density is None) == (to_pressure is None):
+        raise UserError("give exactly one of --to-density and --to-pressure")
+    res = simulate_card(
+        card, model=model, mesh=mesh, press_file=press_file, friction=friction,
+        single_ended=single_ended, to_density=to_density,
+        to_pressure=None if to_pressure is None else to_pressure * MPA,
+        unload=not no_unload, eject=eject, increments=increments, output=output,
+    )
+    peak = float(res["sigma_top"].max()) / MPA
+    click.echo(
+        f"{model}: {res.attrs['status']}; peak punch stress {peak:.2f} MPa, in-die density "
+        f"{float(res['rho_m'].max()):.4f}, {res.sizes['step']} steps in "
+        f"{res.attrs['wall_time_s']:.3f} s -> {output}"
+    )
+    if res.attrs["status"] != "ok":
+        sys.exit(3)
+
+
+if __name__ == "__main__":
+    main()

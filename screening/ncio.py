@@ -1,0 +1,66 @@
+"""netCDF reading and atomic writing with the CF attributes of DESIGN.md section 3."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from datetime import UTC, datetime
+from pathlib import Path
+
+import xarray as xr
+
+from . import __version__
+from .errors import UserError
+
+CONVENTIONS = "CF-1.11"
+
+
+def stamp(ds: xr.Dataset, title: str, provenance: dict | None = None) -> xr.Dataset:
+    """Return ``ds`` with the global CF attributes set (Conventions, title, source,
+    history, provenance)."""
+    ds = ds.copy()
+    now = datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+    history = ds.attrs.get("history", "")
+    line = f"{now} written by tabletscreen {__version__}"
+    ds.attrs.update(
+        Conventions=CONVENTIONS,
+        title=title,
+        source=f"tabletscreen {__version__}",
+        history=(history + "\n" + line).strip(),
+    )
+    if provenance is not None:
+        ds.attrs["provenance"] = json.dumps(provenance, sort_keys=True)
+    elif "provenance" not in ds.attrs:
+        ds.attrs["provenance"] = json.dumps({})
+    return ds
+
+
+def write_atomic(ds: xr.Dataset, path: str | os.PathLike) -> Path:
+    """Write ``ds`` to ``path`` through a temporary file in the same folder and a rename,
+    so that a reader never sees a half-written file and an old file survives a crash."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        ds.to_netcdf(tmp, engine="netcdf4")
+        with open(tmp, "rb") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def open_netcdf(path: str | os.PathLike, what: str) -> xr.Dataset:
+    """Load a netCDF file fully into memory; a missing or unreadable file is a UserError."""
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"{path}: no such {what} file")
+    try:
+        with xr.open_dataset(path, engine="netcdf4") as ds:
+            return ds.load()
+    except (OSError, ValueError) as exc:
+        raise UserError(f"{path}: not a readable netCDF {what} ({exc})") from None

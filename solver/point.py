@@ -1,0 +1,319 @@
+"""0-D die compaction: one material point in uniaxial strain (a frictionless die).
+
+The axial log strain ``eps_z`` is prescribed (radial and hoop strains are zero), so
+the in-die relative density is ``rho_m = rho0 exp(-eps_z)`` and no equilibrium
+iteration is needed: the curve is a sequence of constitutive updates. Loading runs to a
+target in-die density, axial stress or axial strain; the last increment is cut so that
+the target is met exactly. Unloading runs until the axial stress is zero, again hitting
+zero exactly. The result follows DESIGN.md 4.3 (step variables, no fields).
+
+>>> from solver.dpc import DPCTable
+>>> t = DPCTable(rho=[0.3, 0.99], E=[1e8, 1e10], nu=[0.1, 0.3], d=[1e4, 5e7],
+...              beta=[60, 65], R=[0.5, 1.0], pb=[1e6, 5e8])
+>>> res = compact(t, 0.3, to_pressure=100e6)
+>>> round(float(res.sigma_top.max()) / 1e6, 6), res.attrs["status"]
+(100.0, 'ok')
+"""
+
+from __future__ import annotations
+
+import time as _time
+
+import numpy as np
+import xarray as xr
+from numba import njit
+
+from .dpc import RES_SIZE, W_SIZE, DPCTable, describe_status, update_point
+from .errors import ParameterError
+
+STAGE_LOAD, STAGE_UNLOAD, STAGE_EJECT = 0, 1, 2
+STAGE_FLAGS = {"flag_values": np.array([0, 1, 2], dtype=np.int8), "flag_meanings": "load unload eject"}
+
+# curve status codes returned by the kernel
+OK, TARGET_NOT_REACHED, MATERIAL_FAILURE, UNLOAD_INCOMPLETE = 0, 1, 2, 3
+
+MODE_STRAIN, MODE_STRESS = 0, 1
+
+
+@njit(cache=True, nogil=True)
+def _step(mat, n, ee, rho, dez, sig, ee_new, C, w, r, x):
+    de = np.zeros(4)
+    de[1] = dez
+    return update_point(mat, n, ee, rho, de, sig, ee_new, C, w, r, x, False)
+
+
+@njit(cache=True, nogil=True)
+def _hit(mat, n, ee, rho, ez, dez, goal, sig_prev, sig, ee_new, C, w, r, x, tol):
+    """Cut the increment ``dez`` from state (ee, rho) so that -sig_zz equals ``goal``.
+
+    Regula falsi (Illinois) on the fraction of the increment. Returns (status, rho,
+    fraction); ``sig`` and ``ee_new`` hold the final state.
+    """
+    lo = 0.0
+    hi = 1.0
+    f_lo = -sig_prev - goal
+    st, rn = _step(mat, n, ee, rho, dez, sig, ee_new, C, w, r, x)
+    f_hi = -sig[1] - goal
+    side = 0
+    s = 1.0
+    for _ in range(100):
+        if abs(f_hi - f_lo) == 0.0:
+            break
+        s = hi - f_hi * (hi - lo) / (f_hi - f_lo)
+        if not (s > lo and s < hi):
+            s = 0.5 * (lo + hi)
+        st, rn = _step(mat, n, ee, rho, s * dez, sig, ee_new, C, w, r, x)
+        if st < 0:
+            return st, rho, s
+        f = -sig[1] - goal
+        if abs(f) <= tol:
+            return st, rn, s
+        if (f > 0.0) == (f_hi > 0.0):
+            hi = s
+            f_hi = f
+            if side == 1:
+                f_lo *= 0.5
+            side = 1
+        else:
+            lo = s
+            f_lo = f
+            if side == -1:
+                f_hi *= 0.5
+            side = -1
+    st, rn = _step(mat, n, ee, rho, s * dez, sig, ee_new, C, w, r, x)
+    return st, rn, s
+
+
+@njit(cache=True, nogil=True)
+def _compact(mat, n, rho0, mode, target, ez_max, n_load, n_unload, unload,
+             out_ez, out_sig, out_rho, out_status, out_stage):
+    """March a load (and unload) path; returns (number of steps, curve status)."""
+    w = np.empty(W_SIZE)
+    r = np.empty(RES_SIZE)
+    x = np.empty(2)
+    C = np.zeros((4, 4))
+    ee = np.zeros(4)
+    ee_new = np.zeros(4)
+    sig = np.zeros(4)
+    rho = rho0
+    ez = 0.0
+    out_ez[0] = 0.0
+    out_sig[0, :] = 0.0
+    out_rho[0] = rho0
+    out_status[0] = 0
+    out_stage[0] = 0
+    k = 1
+    if mode == MODE_STRAIN:
+        dez = target / n_load
+    else:
+        dez = ez_max / n_load
+    status = OK
+    sig_prev = 0.0
+    # ---- loading
+    while True:
+        if mode == MODE_STRAIN:
+            last = k >= n_load
+            step = target - ez if last else dez
+            st, rn = _step(mat, n, ee, rho, step, sig, ee_new, C, w, r, x)
+        else:
+            step = dez
+            if ez + step < ez_max:
+                step = ez_max - ez
+            st, rn = _step(mat, n, ee, rho, step, sig, ee_new, C, w, r, x)
+            last = False
+            if st >= 0 and -sig[1] >= target:
+                st, rn, s = _hit(mat, n, ee, rho, ez, step, target, sig_prev, sig, ee_new, C,
+                                 w, r, x, 1e-10 * target)
+                step = s * step
+                last = True
+        if st < 0:
+            out_status[k - 1] = st
+            return k, MATERIAL_FAILURE
+        ez += step
+        rho = rn
+        for i in range(4):
+            ee[i] = ee_new[i]
+        out_ez[k] = ez
+        out_sig[k, :] = sig
+        out_rho[k] = rho
+        out_status[k] = st
+        out_stage[k] = 0
+        sig_prev = sig[1]
+        k += 1
+        if last:
+            break
+        if mode == MODE_STRESS and ez <= ez_max:
+            return k, TARGET_NOT_REACHED
+        if k >= out_ez.shape[0] - 4 * n_unload - 4:
+            return k, TARGET_NOT_REACHED
+    if not unload:
+        return k, status
+    # ---- unloading: elastic estimate of the strain that releases the axial stress
+    peak = -sig[1]
+    if peak <= 0.0:
+        return k, status
+    w_dummy = np.zeros(4)
+    de = np.zeros(4)
+    de[1] = 1e-9
+    Ct = np.zeros((4, 4))
+    update_point(mat, n, ee, rho, de, w_dummy, ee_new, Ct, w, r, x, True)
+    dzz = Ct[1, 1]
+    dez = peak / dzz / n_unload
+    for _ in range(4 * n_unload):
+        st, rn = _step(mat, n, ee, rho, dez, sig, ee_new, C, w, r, x)
+        if st < 0:
+            out_status[k - 1] = st
+            return k, MATERIAL_FAILURE
+        last = False
+        if -sig[1] <= 0.0:
+            st, rn, s = _hit(mat, n, ee, rho, ez, dez, 0.0, sig_prev, sig, ee_new, C, w, r, x,
+                             1e-10 * peak)
+            if st < 0:
+                return k, MATERIAL_FAILURE
+            dez_taken = s * dez
+            last = True
+        else:
+            dez_taken = dez
+        ez += dez_taken
+        rho = rn
+        for i in range(4):
+            ee[i] = ee_new[i]
+        out_ez[k] = ez
+        out_sig[k, :] = sig
+        out_rho[k] = rho
+        out_status[k] = st
+        out_stage[k] = 1
+        sig_prev = sig[1]
+        k += 1
+        if last:
+            return k, status
+    return k, UNLOAD_INCOMPLETE
+
+
+_CURVE_STATUS = {
+    OK: "ok",
+    TARGET_NOT_REACHED: "target not reached before the powder reached full density",
+    UNLOAD_INCOMPLETE: "unloading did not release the axial stress",
+}
+
+
+def compact(
+    table: DPCTable,
+    fill_density: float,
+    *,
+    to_density: float | None = None,
+    to_pressure: float | None = None,
+    to_strain: float | None = None,
+    unload: bool = True,
+    increments: int = 200,
+    unload_increments: int = 40,
+    fill_height: float = 10e-3,
+    die_diameter: float = 11.28e-3,
+    punch_speed: float = 0.2e-3,
+    double_ended: bool = True,
+) -> xr.Dataset:
+    """Uniaxial-strain compaction of one material point (the frictionless 0-D die).
+
+    Exactly one target: ``to_density`` (in-die relative density rho_m, 1),
+    ``to_pressure`` (axial stress, Pa, compression positive) or ``to_strain`` (axial log
+    strain, negative in compression). ``increments`` equal log-strain increments take the
+    powder from the fill to the density target (or to full density when the target is a
+    pressure); the unloading uses ``unload_increments`` of the elastic estimate. The
+    geometry only labels the curve: height ``fill_height * exp(eps_z)`` (m), time from a
+    V-shaped profile at ``punch_speed`` per punch (m/s).
+
+    Returns the Dataset of DESIGN.md 4.3 with dim ``step``; ``status`` is ``ok`` or why
+    the curve stopped early.
+    """
+    targets = [v is not None for v in (to_density, to_pressure, to_strain)]
+    if sum(targets) != 1:
+        raise ParameterError("give exactly one of to_density, to_pressure, to_strain")
+    rho0 = float(fill_density)
+    if not (0 < rho0 < 1):
+        raise ParameterError(f"fill_density must be in (0, 1), got {fill_density!r}")
+    if increments < 1 or unload_increments < 1:
+        raise ParameterError("increments must be positive")
+    ez_max = np.log(rho0)  # strain at which rho_m reaches 1
+    if to_density is not None:
+        if not (rho0 < to_density < 1):
+            raise ParameterError(
+                f"to_density must lie between the fill density {rho0} and 1, got {to_density!r}"
+            )
+        mode, target = 0, -np.log(to_density / rho0)
+    elif to_strain is not None:
+        if not (ez_max < to_strain < 0):
+            raise ParameterError(f"to_strain must lie in ({ez_max:.4g}, 0), got {to_strain!r}")
+        mode, target = 0, float(to_strain)
+    else:
+        if not (to_pressure > 0 and np.isfinite(to_pressure)):
+            raise ParameterError(f"to_pressure must be a positive stress in Pa, got {to_pressure!r}")
+        mode, target = 1, float(to_pressure)
+    size = increments + 4 * unload_increments + 8
+    ez = np.zeros(size)
+    sig = np.zeros((size, 4))
+    rho = np.zeros(size)
+    st = np.zeros(size, dtype=np.int64)
+    stage = np.zeros(size, dtype=np.int8)
+    t0 = _time.perf_counter()
+    k, status = _compact(table.packed(), table.n, rho0, mode, target, ez_max, increments,
+                         unload_increments, unload, ez, sig, rho, st, stage)
+    wall = _time.perf_counter() - t0
+    if status == MATERIAL_FAILURE:
+        reason = f"material point failed: {describe_status(st[k - 1])}"
+    else:
+        reason = _CURVE_STATUS[status]
+    return point_result(ez[:k], sig[:k], rho[:k], st[:k], stage[:k], rho0=rho0,
+                        fill_height=fill_height, die_diameter=die_diameter,
+                        punch_speed=punch_speed, double_ended=double_ended,
+                        increments=k - 1, wall_time=wall, status=reason)
+
+
+def point_result(ez, sig, rho, point_status, stage, *, rho0, fill_height, die_diameter,
+                 punch_speed, double_ended, increments, wall_time, status, model="point",
+                 mesh="1 point") -> xr.Dataset:
+    """Wrap a uniaxial-strain path as the simulation result of DESIGN.md 4.3."""
+    height = fill_height * np.exp(ez)
+    gap_speed = punch_speed * (2 if double_ended else 1)
+    time = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(height)))]) / gap_speed
+    p = -(sig[:, 0] + sig[:, 1] + sig[:, 2]) / 3
+    q = np.abs(sig[:, 1] - sig[:, 0])
+    ds = xr.Dataset(
+        {
+            "time": ("step", time, {"units": "s", "long_name": "time"}),
+            "height": ("step", height, {"units": "m", "long_name": "punch gap"}),
+            "rho_m": ("step", rho0 * np.exp(-ez),
+                      {"units": "1", "long_name": "in-die relative density"}),
+            "sigma_top": ("step", -sig[:, 1],
+                          {"units": "Pa", "long_name": "upper punch stress (compression +)"}),
+            "sigma_bottom": ("step", -sig[:, 1],
+                             {"units": "Pa", "long_name": "lower punch stress (compression +)"}),
+            "sigma_r": ("step", -sig[:, 0],
+                        {"units": "Pa", "long_name": "radial stress at the die wall "
+                         "(compression +)"}),
+            "wall_force": ("step", np.zeros_like(time),
+                           {"units": "N", "long_name": "axial die-wall friction force"}),
+            "stage": ("step", stage.astype(np.int8), {"units": "1", "long_name": "stage",
+                                                      **STAGE_FLAGS}),
+            "rho": ("step", rho, {"units": "1",
+                                  "long_name": "plastic (out-of-die) relative density"}),
+            "p": ("step", p, {"units": "Pa", "long_name": "hydrostatic stress (compression +)"}),
+            "q": ("step", q, {"units": "Pa", "long_name": "von Mises stress"}),
+            "point_status": ("step", point_status.astype(np.int16),
+                             {"units": "1", "long_name": "return-mapping segment or failure "
+                              "code (solver.dpc)"}),
+        },
+        coords={"step": ("step", np.arange(len(time)), {"units": "1", "long_name": "step"})},
+        attrs={
+            "model": model,
+            "mesh": mesh,
+            "die_diameter": float(die_diameter),
+            "fill_height": float(fill_height),
+            "fill_density": float(rho0),
+            "double_ended": int(bool(double_ended)),
+            "increments": int(increments),
+            "newton_iterations": 0,
+            "wall_time_s": float(wall_time),
+            "status": status,
+        },
+    )
+    return ds

@@ -27,7 +27,10 @@ from .dpc import RES_SIZE, W_SIZE, DPCTable, describe_status, update_point
 from .errors import ParameterError
 
 STAGE_LOAD, STAGE_UNLOAD, STAGE_EJECT = 0, 1, 2
-STAGE_FLAGS = {"flag_values": np.array([0, 1, 2], dtype=np.int8), "flag_meanings": "load unload eject"}
+STAGE_FLAGS = {
+    "flag_values": np.array([0, 1, 2], dtype=np.int8),
+    "flag_meanings": "load unload eject",
+}
 
 # curve status codes returned by the kernel
 OK, TARGET_NOT_REACHED, MATERIAL_FAILURE, UNLOAD_INCOMPLETE = 0, 1, 2, 3
@@ -246,7 +249,7 @@ def compact(
         mode, target = 0, float(to_strain)
     else:
         if not (to_pressure > 0 and np.isfinite(to_pressure)):
-            raise ParameterError(f"to_pressure must be a positive stress in Pa, got {to_pressure!r}")
+            raise ParameterError(f"to_pressure must be a positive stress in Pa: {to_pressure!r}")
         mode, target = 1, float(to_pressure)
     size = increments + 4 * unload_increments + 8
     ez = np.zeros(size)

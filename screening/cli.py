@@ -82,5 +82,10 @@ def simulate(card, model, mesh, press_file, friction, single_ended, to_density, 
         sys.exit(3)
 
 
+from .cli_card import card as _card_group  # noqa: E402
+
+main.add_command(_card_group)
+
+
 if __name__ == "__main__":
     main()

@@ -51,7 +51,7 @@ def mcc_ph102_table(source: Path = MCC_SOURCE) -> DPCTable:
     rho_dpc = dpc[:, 6]
     rho_cap = MCC_FILL_DENSITY * np.exp(cap[:, 1])
     rho_ela = ela[:, 2]
-    grid = np.unique(np.round(np.concatenate([rho_dpc, rho_cap, rho_ela]), 10))
+    grid = np.unique(np.concatenate([rho_dpc, rho_cap, rho_ela]))
     return DPCTable(
         rho=grid,
         E=np.interp(grid, rho_ela, ela[:, 0] * MPA),

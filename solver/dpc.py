@@ -114,15 +114,15 @@ class DPCTable:
         rho = self.rho
         bad = ~np.isfinite(rho)
         if bad.any():
-            raise ParameterError(f"rho: non-finite density {rho[bad][0]!r}")
+            raise ParameterError(f"rho: non-finite density {float(rho[bad][0])!r}")
         if (rho <= 0).any() or (rho > 1).any():
             v = rho[(rho <= 0) | (rho > 1)][0]
-            raise ParameterError(f"rho: relative density {v!r} outside (0, 1]")
+            raise ParameterError(f"rho: relative density {float(v)!r} outside (0, 1]")
         if rho.size > 1 and (np.diff(rho) <= 0).any():
             i = int(np.argmax(np.diff(rho) <= 0))
             raise ParameterError(
-                f"rho: densities must increase strictly, but {rho[i]!r} is followed by "
-                f"{rho[i + 1]!r}"
+                f"rho: densities must increase strictly, but {float(rho[i])!r} is followed "
+                f"by {float(rho[i + 1])!r}"
             )
         checks = {
             "E": (lambda v: v > 0, "> 0 Pa"),
@@ -139,16 +139,16 @@ class DPCTable:
             if not good.all():
                 i = int(np.argmin(good))
                 raise ParameterError(
-                    f"{name} must be finite and {what}, but {name} = {v[i]!r} "
-                    f"{UNITS[name]} at rho = {rho[i]!r}"
+                    f"{name} must be finite and {what}, but {name} = {float(v[i])!r} "
+                    f"{UNITS[name]} at rho = {float(rho[i])!r}"
                 )
         b = np.radians(self.beta)
         A = 1 + self.alpha - self.alpha / np.cos(b)
         if (A <= 0).any():
             i = int(np.argmax(A <= 0))
             raise ParameterError(
-                f"alpha = {self.alpha[i]!r} with beta = {self.beta[i]!r} degree gives "
-                f"1 + alpha - alpha/cos(beta) <= 0 at rho = {rho[i]!r}"
+                f"alpha = {float(self.alpha[i])!r} with beta = {float(self.beta[i])!r} "
+                f"degree gives 1 + alpha - alpha/cos(beta) <= 0 at rho = {float(rho[i])!r}"
             )
 
     @property
@@ -407,51 +407,31 @@ def _residual(kind, p, q, dv, dq, w, r):
 
 @njit(cache=True, nogil=True)
 def _initial_guess(kind, p, q, ev_tr, eq_tr, w):
-    """A first estimate of (dv, dq) from the trial state (fixed density)."""
-    K = w[W_K]
-    G3 = 3.0 * w[W_G]
-    pa = w[W_PA]
-    t = w[W_T]
-    A = w[W_A]
+    """A first estimate of (dv, dq) from the trial state (fixed density).
+
+    For the smooth segments the Newton iteration starts from zero plastic strain: its
+    first step is then the consistent linearisation at the trial state, hardening
+    included. The corner returns start from the elastic estimate of their constraint.
+    """
     if kind == TOP:
-        return (p - pa) / K, eq_tr - A * w[W_Y] / G3
+        return (p - w[W_PA]) / w[W_K], eq_tr - w[W_A] * w[W_Y] / (3.0 * w[W_G])
     if kind == APEX:
-        return (p + w[W_D] / t) / K, eq_tr
-    f = _yield(p, q, w)
-    if f < 0.0:
-        f = 0.0
-    if kind == CAP:
-        ra = w[W_RA]
-        s = np.sqrt((p - pa) ** 2 + (ra * q) ** 2) + 1e-300
-        fp = (p - pa) / s
-        fq = ra * ra * q / s
-        gp = fp
-        gq = fq
-    else:
-        gs = np.sqrt(((pa - p) * t) ** 2 + (q / A) ** 2) + 1e-300
-        gp = -(pa - p) * t * t / gs
-        gq = q / (A * A * gs)
-        if kind == SHEAR:
-            fp = -t
-            fq = 1.0
-        else:
-            qc = w[W_QC]
-            s = np.sqrt((p - pa) ** 2 + (q - qc) ** 2) + 1e-300
-            fp = (p - pa) / s
-            fq = (q - qc) / s
-    den = K * fp * gp + G3 * fq * gq
-    if den <= 0.0:
-        den = K + G3
-    dl = f / den
-    return dl * gp, dl * gq
+        return (p + w[W_D] / w[W_T]) / w[W_K], eq_tr
+    return 0.0, 0.0
+
+
+@njit(cache=True, nogil=True)
+def pa_tol(w, sref):
+    return w[W_PA] - 1e-9 * sref
 
 
 @njit(cache=True, nogil=True)
 def _solve_local(kind, mat, n, rho_n, ev_tr, eq_tr, x, w, r):
     """Newton with backtracking for the local return (dv, dq) onto ``kind``.
 
-    On entry ``x`` holds the initial guess, on exit the solution. Returns True when
-    converged. ``w`` holds the geometry and ``r`` the residuals at the solution.
+    On entry ``x`` holds the initial guess, on exit the solution. Returns 1 when
+    converged, 0 when not, -1 when the iteration was held at full density (rho = 1).
+    ``w`` holds the geometry and ``r`` the residuals at the solution.
     """
     _geometry(mat, n, rho_n, w)
     sref = abs(w[W_K] * ev_tr) + 3.0 * w[W_G] * eq_tr + w[W_PB] + 1e-300
@@ -468,6 +448,7 @@ def _solve_local(kind, mat, n, rho_n, ev_tr, eq_tr, x, w, r):
     dv_prev = dv
     dq_prev = dq
     small = False
+    pinned = False
     for _ in range(60):
         rho = rho_n * np.exp(dv)
         _geometry(mat, n, rho, w)
@@ -484,10 +465,14 @@ def _solve_local(kind, mat, n, rho_n, ev_tr, eq_tr, x, w, r):
         ):
             x[0] = dv
             x[1] = dq
-            return True
+            return 1
         if small:
-            return False
-        if merit > merit_old and lam > 1e-3:
+            return -1 if pinned else 0
+        # iterates must stay on the branch of the segment that is part of the surface
+        wrong = (kind == CAP and p < pa_tol(w, sref)) or (
+            kind == TRANSITION and q < w[W_QC] - 1e-9 * sref
+        )
+        if (merit > merit_old and lam > 1e-3) or (wrong and lam > 1e-8 and merit_old < 1e300):
             # backtrack along the previous Newton direction
             lam *= 0.5
             dv = dv_prev + lam * sv
@@ -501,13 +486,14 @@ def _solve_local(kind, mat, n, rho_n, ev_tr, eq_tr, x, w, r):
         j22 = -r[R2Q] * G3 + r[R2DQ]
         det = j11 * j22 - j12 * j21
         if det == 0.0 or not np.isfinite(det):
-            return False
+            return 0
         sv = -(j22 * r[R1] - j12 * r[R2]) / det
         sq = -(-j21 * r[R1] + j11 * r[R2]) / det
         # keep the density admissible
         lam = 1.0
         while dv + lam * sv > dv_max and lam > 1e-6:
             lam *= 0.5
+            pinned = True
         dv_prev = dv
         dq_prev = dq
         merit_old = merit
@@ -516,7 +502,7 @@ def _solve_local(kind, mat, n, rho_n, ev_tr, eq_tr, x, w, r):
         small = abs(lam * sv) < 1e-15 * (abs(dv) + 1e-30) and abs(lam * sq) < 1e-15 * (
             abs(dq) + 1e-30
         )
-    return False
+    return -1 if pinned else 0
 
 
 @njit(cache=True, nogil=True)
@@ -600,10 +586,13 @@ def _single_update(mat, n, eps_el_n, rho_n, deps, sig, eps_el, C, w, r, x, want_
         else:
             order = (SHEAR, TRANSITION, TOP, APEX, CAP)
         found = False
+        dense = False
         for k in order:
             _geometry(mat, n, rho_n, w)
             x[0], x[1] = _initial_guess(k, p_tr, q_tr, ev_tr, eq_tr, w)
-            if not _solve_local(k, mat, n, rho_n, ev_tr, eq_tr, x, w, r):
+            conv = _solve_local(k, mat, n, rho_n, ev_tr, eq_tr, x, w, r)
+            if conv != 1:
+                dense = dense or conv == -1
                 continue
             dv = x[0]
             dq = x[1]
@@ -617,7 +606,7 @@ def _single_update(mat, n, eps_el_n, rho_n, deps, sig, eps_el, C, w, r, x, want_
                 found = True
                 break
         if not found:
-            return FAIL_NO_CONVERGENCE, rho_n
+            return (FAIL_DENSITY if dense else FAIL_NO_CONVERGENCE), rho_n
         if rho > 1.0 + 1e-12:
             return FAIL_DENSITY, rho_n
         # geometry at the solution (the last _solve_local call left it there)

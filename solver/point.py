@@ -168,7 +168,10 @@ def _compact(mat, n, rho0, mode, target, ez_max, n_load, n_unload, unload,
             out_status[k - 1] = st
             return k, MATERIAL_FAILURE
         last = False
-        if -sig[1] <= 0.0:
+        if abs(sig[1]) <= 1e-10 * peak:
+            dez_taken = dez
+            last = True
+        elif -sig[1] < 0.0:
             st, rn, s = _hit(mat, n, ee, rho, ez, dez, 0.0, sig_prev, sig, ee_new, C, w, r, x,
                              1e-10 * peak)
             if st < 0:

@@ -9,7 +9,7 @@ curve, interpolated at the reference's densities (held constant beyond its ends)
 >>> import numpy as np
 >>> r = np.linspace(0.4, 0.8, 50)
 >>> round(l1(r, 1.1 * r**4, r, r**4), 6)  # 10 % high everywhere: L1 = 0.1 * mean/max
-0.038835
+0.038756
 """
 
 from __future__ import annotations

@@ -59,7 +59,8 @@ def main():
                      f"{frac:.0%} on the cap"))
     el = np.tile([0.0, 1e-5, 0.0, 0.0], (n, 1))
     t, st = time_updates(table, e, rho, el, True)
-    rows.append(("elastic update + tangent", f"{t * 1e6:.2f} us", f"{np.mean(st == 0):.0%} elastic"))
+    rows.append(("elastic update + tangent", f"{t * 1e6:.2f} us",
+                 f"{np.mean(st == 0):.0%} elastic"))
     for incs in (100, 200, 400):
         compact(table, 0.3, to_pressure=200e6, increments=incs)
         best = np.inf

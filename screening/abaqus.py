@@ -53,7 +53,6 @@ UNIT_SYSTEMS = {"MPa-mm": 1e6, "SI": 1.0}  # Pa per stress unit of the file
 DEFAULT_TRUE_DENSITY = 1500.0  # kg m-3, a placeholder: Abaqus files carry no true density
 SNAP_RTOL = 1e-5
 SLIP_TOLERANCE = 0.005
-MAX_FIELDS_PER_LINE = 8  # Abaqus data lines of material tables
 
 # keywords that may follow *Material and belong to it (normalised: lower case, no blanks)
 MATERIAL_OPTIONS = {
@@ -437,6 +436,9 @@ def _settings(meta, where, fill_density, true_density, units, composition, mater
         if fill_density is None:
             raise UserError(f"{where}: no fill density given and the file carries none "
                             "(give --fill-density; 0.30 for the bundled PH-102 file)")
+    elif "fill_density" in meta and _meta_float(meta, "fill_density", where) != fill_density:
+        notes.append(f"fill_density = {fill_density!r} differs from the file's "
+                     f"'** tabletscreen: fill_density = {meta['fill_density']}' (its USDFLD)")
     if not 0 < fill_density < 1:
         raise UserError(f"{where}: fill_density = {fill_density!r} outside (0, 1)")
     if true_density is None:

@@ -89,7 +89,7 @@ MAX_NEWTON = 30
 MAX_LINE_SEARCH = 10
 MIN_FRACTION = 2.0**-12
 MAX_FAILURES = 400
-RTOL = 1e-7
+RTOL = 1e-6
 PLASTIC_MASK = 15  # status bits of the segment (SUBSTEPPED flag removed)
 
 

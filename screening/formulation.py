@@ -139,7 +139,7 @@ def validate_card(card: xr.Dataset, where: str = "card") -> None:
     if not isinstance(comp, dict) or not comp:
         raise UserError(f"{where}: attribute 'composition' must be a JSON object, got {comp!r}")
     for k, v in comp.items():
-        if not isinstance(v, int | float) or not (0 <= v <= 1):
+        if isinstance(v, bool) or not isinstance(v, int | float) or not (0 <= v <= 1):
             raise UserError(f"{where}: composition fraction {k} = {v!r} outside [0, 1]")
     if abs(sum(comp.values()) - 1) > 1e-6:
         raise UserError(
@@ -187,8 +187,12 @@ def add_sigma_functions(card: xr.Dataset, sigma_max: float = 400e6, n: int = 81)
     table = card_table(card)
     rho0 = float(card.attrs["fill_density"])
     res = compact(table, rho0, to_pressure=sigma_max, increments=2000, unload=False)
+    status = res.attrs["status"]
+    if status != "ok" and not status.startswith("target not reached"):
+        raise UserError(f"card: the loading curve for rho_m(sigma) failed: {status}")
     s = res["sigma_top"].values
-    keep = np.concatenate([[True], np.diff(s) > 0])
+    # keep the points where the stress reaches a new maximum: a strictly increasing grid
+    keep = s > np.maximum.accumulate(np.concatenate([[-np.inf], s[:-1]]))
     s, rho_m, rho = s[keep], res["rho_m"].values[keep], res["rho"].values[keep]
     grid = np.linspace(0.0, float(s[-1]), n)
     out = card.drop_vars(["rho_m_load", "rho_out", "sigma"], errors="ignore")

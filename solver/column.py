@@ -89,7 +89,7 @@ MAX_NEWTON = 30
 MAX_LINE_SEARCH = 10
 MIN_FRACTION = 2.0**-12
 MAX_FAILURES = 400
-RTOL = 1e-6
+RTOL = 1e-8
 PLASTIC_MASK = 15  # status bits of the segment (SUBSTEPPED flag removed)
 
 
@@ -119,9 +119,10 @@ def _mu(rt, mt, rho):
 
 
 @njit(cache=True, nogil=True)
-def _evaluate(mat, n, N, D, h0, zb_new, kv, rt, mt, V, E, C, w, r, x, deps, row):
+def _evaluate(mat, n, N, D, h0, zb_new, kv, rt, mt, V, E, C, w, r, x, deps, row, info):
     """Update every slice for the strain increments ``V[row]``; fill stresses, heights,
     centre positions and friction jumps. Returns 0 or the first failing point status."""
+    info[5] += 1.0
     z = zb_new
     for i in range(N):
         deps[1] = V[row, i]
@@ -241,14 +242,15 @@ def _gauss(N, A, b, out):
 
 
 @njit(cache=True, nogil=True)
-def _solve(mat, n, N, D, h0, H_new, zb_new, kv, rt, mt, V, E, C, M, A, b, w, r, x, deps):
+def _solve(mat, n, N, D, h0, H_new, zb_new, kv, rt, mt, V, E, C, M, A, b, w, r, x, deps,
+           info):
     """Newton solve of one increment from the committed state; the predictor is in
     ``V[V_DE]`` and the solution is left there (with the trial state arrays filled).
 
     Returns (code, iterations): code 0 converged, < 0 a material failure at the
     predictor, 1 Newton failure.
     """
-    code = _evaluate(mat, n, N, D, h0, zb_new, kv, rt, mt, V, E, C, w, r, x, deps, V_DE)
+    code = _evaluate(mat, n, N, D, h0, zb_new, kv, rt, mt, V, E, C, w, r, x, deps, V_DE, info)
     if code < 0:
         return code, 0
     Cs = 0.0
@@ -273,7 +275,7 @@ def _solve(mat, n, N, D, h0, H_new, zb_new, kv, rt, mt, V, E, C, M, A, b, w, r, 
             for i in range(N):
                 V[V_DE_TRY, i] = V[V_DE, i] + alpha * V[V_DD, i]
             code = _evaluate(mat, n, N, D, h0, zb_new, kv, rt, mt, V, E, C, w, r, x, deps,
-                             V_DE_TRY)
+                             V_DE_TRY, info)
             if code >= 0:
                 big_t, norm_t = _residual(N, H_new, Cs, V)
                 if norm_t < (1.0 - 1e-4 * alpha) * norm or big_t <= tol:
@@ -285,7 +287,7 @@ def _solve(mat, n, N, D, h0, H_new, zb_new, kv, rt, mt, V, E, C, M, A, b, w, r, 
         if not accepted:
             if big <= 1e3 * tol:  # stagnated at round-off: take the current iterate
                 code = _evaluate(mat, n, N, D, h0, zb_new, kv, rt, mt, V, E, C, w, r, x,
-                                 deps, V_DE)
+                                 deps, V_DE, info)
                 if code >= 0:
                     _residual(N, H_new, Cs, V)
                     return 0, it + 1
@@ -383,13 +385,15 @@ def _column(mat, n, rho0, H0, N, D, double, mode, target, n_load, n_unload, unlo
     """March the column through loading (and unloading); returns (steps, curve status).
 
     ``info``: [0] Newton iterations, [1] failing point status, [2] cut-backs,
-    [3] gap at which the march stopped, [4] failed solves.
+    [3] gap at which the march stopped, [4] failed solves, [5] column evaluations (one
+    material update of every slice each).
     """
     w = np.empty(W_SIZE)
     r = np.empty(RES_SIZE)
     x = np.empty(2)
     deps = np.zeros(4)
     V = np.zeros((N_V, N))
+    info[:] = 0.0
     E = np.zeros((4, N, 4))
     C = np.zeros((N, 4, 4))
     M = np.zeros((N, N))
@@ -400,7 +404,6 @@ def _column(mat, n, rho0, H0, N, D, double, mode, target, n_load, n_unload, unlo
         V[V_RHO, i] = rho0
         V[V_ZC, i] = (i + 0.5) * h0
         V[V_H, i] = h0
-    info[:] = 0.0
     size = o_scal.shape[1]
     gf = 2.0 if double else 1.0  # gap speed / punch speed
     _record(0, N, D, H0, 0.0, STAGE_LOAD, 0, zs, V, E, o_scal, o_prof)
@@ -434,7 +437,7 @@ def _column(mat, n, rho0, H0, N, D, double, mode, target, n_load, n_unload, unlo
         kv = gf / (slip * abs(H_new - H))
         _predict(N, V, step, prev_step, prev_step2, n_prev)
         code, its = _solve(mat, n, N, D, h0, H_new, zb_new, kv, rt, mt, V, E, C, M, A, b,
-                           w, r, x, deps)
+                           w, r, x, deps, info)
         info[0] += its
         if code == 0 and mode == MODE_STRESS and _top(N, V) >= target:
             # cut the increment so that the upper punch stress meets the target
@@ -499,7 +502,7 @@ def _column(mat, n, rho0, H0, N, D, double, mode, target, n_load, n_unload, unlo
         kv = gf / (slip * abs(H_new - H))
         _predict(N, V, step, prev_step, prev_step2, n_prev)
         code, its = _solve(mat, n, N, D, h0, H_new, zb_new, kv, rt, mt, V, E, C, M, A, b,
-                           w, r, x, deps)
+                           w, r, x, deps, info)
         info[0] += its
         last = False
         if code == 0 and _top(N, V) <= 0.0:
@@ -578,7 +581,7 @@ def _hit(mat, n, N, D, h0, H0, H, l, step, double, gf, slip, goal, rt, mt, V, E,
         for i in range(N):
             V[V_DE, i] = V[V_DE_FULL, i] * s
         code, its = _solve(mat, n, N, D, h0, H_new, zb_new, kv, rt, mt, V, E, C, M, A, b,
-                           w, r, x, deps)
+                           w, r, x, deps, info)
         its_all += its
         if code != 0:
             return code, its_all, s * step, H_new, zb_new
@@ -711,7 +714,7 @@ def compact_column(
     size = 4 * (increments + 10 * unload_increments) + 16
     o_scal = np.zeros((9, size))
     o_prof = np.zeros((5, size, N))
-    info = np.zeros(5)
+    info = np.zeros(6)
     t0 = _time.perf_counter()
     k, status = _column(table.packed(), table.n, rho0, H0, N, D, bool(double_ended), mode,
                         target, int(increments), int(unload_increments), bool(unload), rt,
@@ -732,11 +735,12 @@ def compact_column(
     return _result(o_scal[:, :k], o_prof[:, :k], rho0=rho0, H0=H0, D=D, N=N,
                    double_ended=double_ended, punch_speed=punch_speed, zs=zs,
                    friction=(rt, mt), newton=int(info[0]), cutbacks=int(info[2]),
+                   evaluations=int(info[5]),
                    wall_time=wall, status=reason, slip_velocity=float(slip_velocity))
 
 
 def _result(sc, pr, *, rho0, H0, D, N, double_ended, punch_speed, zs, friction, newton,
-            cutbacks, wall_time, status, slip_velocity) -> xr.Dataset:
+            cutbacks, evaluations, wall_time, status, slip_velocity) -> xr.Dataset:
     height = sc[0]
     stage = sc[7].astype(np.int8)
     gap_speed = punch_speed * (2 if double_ended else 1)
@@ -808,6 +812,7 @@ def _result(sc, pr, *, rho0, H0, D, N, double_ended, punch_speed, zs, friction, 
             "increments": int(height.size - 1),
             "newton_iterations": int(newton),
             "cutbacks": int(cutbacks),
+            "material_updates": int(evaluations) * N,
             "wall_time_s": float(wall_time),
             "status": status,
         },

@@ -249,12 +249,13 @@ RES_SIZE = 12
 
 
 @njit(cache=True, nogil=True)
-def _interp(x, y, n, xi):
-    """Linear interpolation with constant extension: (value, d value / d x)."""
+def _bracket(x, n, xi):
+    """Interval (lo, hi) of ``x`` holding ``xi`` and the fraction within it; lo == hi
+    beyond the ends (constant extension)."""
     if xi <= x[0]:
-        return y[0], 0.0
+        return 0, 0, 0.0
     if xi >= x[n - 1]:
-        return y[n - 1], 0.0
+        return n - 1, n - 1, 0.0
     lo = 0
     hi = n - 1
     while hi - lo > 1:
@@ -263,21 +264,37 @@ def _interp(x, y, n, xi):
             lo = mid
         else:
             hi = mid
-    s = (y[hi] - y[lo]) / (x[hi] - x[lo])
-    return y[lo] + s * (xi - x[lo]), s
+    return lo, hi, (xi - x[lo]) / (x[hi] - x[lo])
+
+
+@njit(cache=True, nogil=True)
+def _row(y, lo, hi, f):
+    """Value and (unscaled) increment of a row on the bracket from :func:`_bracket`."""
+    dy = y[hi] - y[lo]
+    return y[lo] + f * dy, dy
 
 
 @njit(cache=True, nogil=True)
 def _geometry(mat, n, rho, w):
     """Moduli and surface geometry at density ``rho`` and their rho-derivatives."""
-    x = mat[ROW_RHO]
-    E, dE = _interp(x, mat[ROW_E], n, rho)
-    nu, dnu = _interp(x, mat[ROW_NU], n, rho)
-    d, dd = _interp(x, mat[ROW_D], n, rho)
-    b, db = _interp(x, mat[ROW_BETA], n, rho)
-    R, dR = _interp(x, mat[ROW_R], n, rho)
-    pb, dpb = _interp(x, mat[ROW_PB], n, rho)
-    al, dal = _interp(x, mat[ROW_ALPHA], n, rho)
+    # all rows share the density grid: one bracket search serves every parameter
+    lo, hi, f = _bracket(mat[ROW_RHO], n, rho)
+    E, dE = _row(mat[ROW_E], lo, hi, f)
+    nu, dnu = _row(mat[ROW_NU], lo, hi, f)
+    d, dd = _row(mat[ROW_D], lo, hi, f)
+    b, db = _row(mat[ROW_BETA], lo, hi, f)
+    R, dR = _row(mat[ROW_R], lo, hi, f)
+    pb, dpb = _row(mat[ROW_PB], lo, hi, f)
+    al, dal = _row(mat[ROW_ALPHA], lo, hi, f)
+    if hi != lo:
+        inv = 1.0 / (mat[ROW_RHO, hi] - mat[ROW_RHO, lo])
+        dE *= inv
+        dnu *= inv
+        dd *= inv
+        db *= inv
+        dR *= inv
+        dpb *= inv
+        dal *= inv
     c1 = 1.0 - 2.0 * nu
     c2 = 1.0 + nu
     w[W_K] = E / (3.0 * c1)

@@ -307,6 +307,14 @@ class Model:
     def ne(self):
         return self.conn.shape[0]
 
+    @property
+    def volumes(self):
+        """Initial element volumes 2 pi r A (m3), exact for bilinear quadrilaterals."""
+        x = self.X[self.conn]  # (ne, 4, 2)
+        r0, z0 = x[:, 0, 0], x[:, 0, 1]
+        r1, z1 = x[:, 2, 0], x[:, 2, 1]
+        return np.pi * (r1**2 - r0**2) * (z1 - z0)
+
     def node_grid(self, values):
         """Node values reshaped to (nz + 1, nr + 1) on the logical grid."""
         return values.reshape(self.nz + 1, self.nr + 1)
@@ -394,7 +402,9 @@ class Solver:
         ng = model.ne * model.qp.shape[0]
         self.ng = ng
         nw = model.wall_r.shape[0]
-        self.state = State(np.zeros(model.ndof), np.zeros((ng, 4)), np.full(ng, rho0),
+        nq = model.qp.shape[0]
+        rho_gp = np.repeat(np.broadcast_to(np.asarray(rho0, float), (model.ne,)), nq)
+        self.state = State(np.zeros(model.ndof), np.zeros((ng, 4)), rho_gp.copy(),
                            np.zeros((ng, 4)), np.zeros(model.ndof), np.zeros(nw), np.zeros(nw))
         self.data = np.zeros(model.indices.shape[0])
         self.status = np.zeros(ng, dtype=np.int64)
@@ -644,8 +654,10 @@ def compact_fem(
 
     ``tables``: a DPCTable or a list of them, with ``card`` (one index per element,
     elements numbered row by row from the lower punch, r fastest) choosing each
-    element's table. Targets: ``to_density`` (in-die relative density) or ``to_pressure``
-    (upper punch stress, Pa), a number or a list; one loading run serves all targets, and
+    element's table. ``fill_density`` is a number or one value per element (a blend);
+    the in-die density ``rho_m`` is then the solid volume over the die volume.
+    Targets: ``to_density`` (in-die relative density) or ``to_pressure`` (upper punch
+    stress, Pa), a number or a list; one loading run serves all targets, and
     each unloading branches from the state saved at its target. ``friction``: a
     coefficient, a ``(rho, mu)`` table pair or a function of density. ``mesh``: a name
     of :data:`MESHES` or ``(n_r, n_z)`` for the modelled part (the upper half when
@@ -667,12 +679,12 @@ def compact_fem(
     kind = "density" if to_density is not None else "pressure"
     targets = np.atleast_1d(np.asarray(to_density if to_density is not None else to_pressure,
                                        dtype=float))
-    rho0 = float(fill_density)
-    if not 0 < rho0 < 1:
+    rho0_elem = np.asarray(fill_density, dtype=float)
+    if not ((rho0_elem > 0) & (rho0_elem < 1)).all():
         raise ParameterError(f"fill_density must be in (0, 1), got {fill_density!r}")
-    if kind == "density" and not ((targets > rho0) & (targets < 1)).all():
-        raise ParameterError(f"to_density must lie between the fill density {rho0} and 1, "
-                             f"got {targets.tolist()}")
+    if kind == "density" and not ((targets > rho0_elem.max()) & (targets < 1)).all():
+        raise ParameterError(f"to_density must lie between the fill density "
+                             f"{float(rho0_elem.max())} and 1, got {targets.tolist()}")
     if kind == "pressure" and not ((targets > 0) & np.isfinite(targets)).all():
         raise ParameterError(f"to_pressure must be positive (Pa), got {targets.tolist()}")
     order = np.argsort(targets)
@@ -685,8 +697,13 @@ def compact_fem(
     card = np.asarray(card, dtype=np.int64)
     if card.shape != (model.ne,) or card.min() < 0 or card.max() >= len(tables):
         raise ParameterError(f"card: need {model.ne} element indices into {len(tables)} tables")
+    if rho0_elem.ndim and rho0_elem.shape != (model.ne,):
+        raise ParameterError(f"fill_density: need a number or {model.ne} element values")
+    # the in-die relative density of the blend: solid volume over die volume
+    rho0 = float(np.sum(rho0_elem * model.volumes) / model.volumes.sum()) if rho0_elem.ndim \
+        else float(rho0_elem)
     mats, nrows = pack_tables(tables)
-    solver = Solver(model, mats, nrows, card, rho0, _mu_function(friction))
+    solver = Solver(model, mats, nrows, card, rho0_elem, _mu_function(friction))
     area = np.pi * radius**2
     if double_ended:
         z_sensor = 0.0

@@ -54,8 +54,8 @@ def main():
 @click.option("--to-pressure", type=float, default=None, help="Target punch pressure, MPa.")
 @click.option("--no-unload", is_flag=True, help="Stop at the end of loading.")
 @click.option("--eject", is_flag=True, help="Also eject the tablet.")
-@click.option("--increments", type=int, default=200, show_default=True,
-              help="Loading increments.")
+@click.option("--increments", type=int, default=None,
+              help="Loading increments (default: 200 point/column, 100 FEM).")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
               help="Result file (netCDF).")
 @_user_errors
@@ -85,6 +85,43 @@ def simulate(card, model, mesh, press_file, friction, single_ended, to_density, 
 from .cli_card import card as _card_group  # noqa: E402
 
 main.add_command(_card_group)
+
+
+@main.command()
+@click.argument("card", type=click.Path(dir_okay=False))
+@click.option("--press", "press_file", type=click.Path(dir_okay=False), default=None,
+              help="Press and tooling description (TOML).")
+@click.option("--friction", type=float, default=None, help="Die-wall friction coefficient.")
+@click.option("--single-ended", is_flag=True, help="Only the upper punch moves.")
+@click.option("--to-pressure", type=float, default=150.0, show_default=True,
+              help="Peak punch pressure, MPa.")
+@click.option("-o", "--output", type=click.Path(dir_okay=False), default=None,
+              help="Write the table as netCDF.")
+@_user_errors
+def fidelity(card, press_file, friction, single_ended, to_pressure, output):
+    """Run every fidelity level on the same press and print the speed/accuracy trade."""
+    from dataclasses import replace
+
+    from solver.press import Press
+
+    from .fidelity import fidelity_table, format_table
+    from .formulation import card_table, read_card
+    from .ncio import stamp, write_atomic
+    from .pressfile import read_press
+
+    c = read_card(card)
+    rho0 = float(c.attrs["fill_density"])
+    press = read_press(press_file, float(c.attrs["true_density"]), rho0) if press_file \
+        else Press()
+    if single_ended:
+        press = replace(press, double_ended=False)
+    if friction is not None:
+        press = replace(press, friction=friction)
+    ds = fidelity_table(card_table(c, card), rho0, press, to_pressure=to_pressure * MPA,
+                        wall_friction=float(c.attrs["wall_friction"]))
+    click.echo(format_table(ds))
+    if output:
+        write_atomic(stamp(ds, "tabletscreen fidelity trade", {"card": card}), output)
 
 
 if __name__ == "__main__":

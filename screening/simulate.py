@@ -3,40 +3,61 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import xarray as xr
 
-from solver import point
+from solver.errors import ParameterError
+from solver.press import Press, Scene, simulate
 
 from .errors import UserError
 from .formulation import card_table, read_card
 from .ncio import stamp, write_atomic
+from .pressfile import read_press
 
 
 def simulate_card(card_path, *, model="point", mesh="standard", press_file=None, friction=None,
                   single_ended=False, to_density=None, to_pressure=None, unload=True,
-                  eject=False, increments=200, output=None) -> xr.Dataset:
+                  eject=False, increments=None, output=None) -> xr.Dataset:
     """Run one simulation of the card at ``card_path`` and write it to ``output``.
 
-    ``to_pressure`` is in Pa. Only the 0-D ``point`` model exists so far; the column
-    and FEM models are reported as not yet available rather than silently replaced.
+    ``to_pressure`` is in Pa. Friction: ``friction`` if given, else the press file's,
+    else the card's ``wall_friction`` (the point model is frictionless by definition and
+    refuses a non-zero ``friction``).
     """
     card = read_card(card_path)
     table = card_table(card, str(card_path))
     rho0 = float(card.attrs["fill_density"])
-    if model != "point":
-        raise UserError(f"--model {model}: not yet available in this version (use point)")
-    if press_file is not None or friction not in (None, 0.0) or eject:
-        raise UserError("the point model is a frictionless die: --press, --friction and "
-                        "--eject need --model column or fem")
+    press = (read_press(press_file, float(card.attrs["true_density"]), rho0)
+             if press_file else Press())
+    if single_ended:
+        press = replace(press, double_ended=False)
+    if friction is not None:
+        press = replace(press, friction=friction)
+    if model == "point":
+        if friction not in (None, 0.0):
+            raise UserError("--friction: the point model is a frictionless die; use "
+                            "--model column or fem")
+        press = replace(press, friction=0.0)
     if to_density is not None and not (rho0 < to_density < 1):
         raise UserError(f"--to-density {to_density}: must lie between the card's fill "
                         f"density {rho0} and 1")
-    res = point.compact(table, rho0, to_density=to_density, to_pressure=to_pressure,
-                        unload=unload, increments=increments,
-                        double_ended=not single_ended)
+    try:
+        res = simulate(table, rho0, press, Scene(), to_density=to_density,
+                       to_pressure=to_pressure, model=model, mesh=mesh, unload=unload,
+                       eject=eject, increments=increments,
+                       wall_friction=float(card.attrs["wall_friction"]))
+    except ParameterError as exc:
+        raise UserError(str(exc)) from None
     res.attrs["card"] = str(card_path)
-    provenance = {"card": str(card_path), "model": model, "increments": increments,
+    used = press.friction if press.friction is not None else float(card.attrs["wall_friction"])
+    res.attrs["wall_friction"] = 0.0 if model == "point" else float(used) if not isinstance(
+        used, tuple) else -1.0
+    provenance = {"card": str(card_path), "model": model, "mesh": mesh,
+                  "increments": increments, "press": {
+                      "die_diameter": press.die_diameter, "fill_height": press.fill_height,
+                      "punch_speed": press.punch_speed, "double_ended": press.double_ended,
+                      "friction": res.attrs["wall_friction"]},
                   "target": {"to_density": to_density, "to_pressure_Pa": to_pressure},
                   "unload": unload, "composition": json.loads(card.attrs["composition"])}
     if output is not None:

@@ -596,11 +596,14 @@ class _Recorder:
 
     def record(self, state, stage):
         ft, fb = punch_forces(self.m, state)
-        wall = float(state.wall_force.sum()) * (2 if self.sym else 1)
+        # net axial force of the wall on the powder (upwards +); zero by symmetry when
+        # double-ended, where the gross force says how much friction there is
+        wall = 0.0 if self.sym else float(state.wall_force.sum())
+        gross = float(np.abs(state.wall_force).sum()) * (2 if self.sym else 1)
         st = ft / self.area
         sb = st if self.sym else fb / self.area
         self.rows.append((self.gap(state), st, sb, wall_pressure(self.m, state, self.z_sensor),
-                          wall, stage))
+                          wall, gross, stage))
 
     def snapshot(self):
         return len(self.rows)
@@ -905,8 +908,8 @@ def _result(model, rows, load_fields, unload_fields, rho0, fill_height, die_diam
 
     from .point import STAGE_FLAGS
 
-    a = np.array(rows, dtype=float).reshape(-1, 6)
-    gap, st, sb, sr, wall_f, stage = a.T
+    a = np.array(rows, dtype=float).reshape(-1, 7)
+    gap, st, sb, sr, wall_f, gross, stage = a.T
     gap_speed = punch_speed * (2 if double_ended else 1)
     time = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(gap)))]) / gap_speed
     ds = xr.Dataset(
@@ -921,8 +924,10 @@ def _result(model, rows, load_fields, unload_fields, rho0, fill_height, die_diam
                                           "long_name": "lower punch stress (compression +)"}),
             "sigma_r": ("step", sr, {"units": "Pa", "long_name": "radial stress at the die-wall "
                                      "sensor (compression +)"}),
-            "wall_force": ("step", wall_f, {"units": "N", "long_name": "axial friction force "
-                                            "of the die wall on the powder"}),
+            "wall_force": ("step", wall_f, {"units": "N", "long_name": "net axial friction "
+                                            "force of the die wall on the powder (upwards +)"}),
+            "wall_force_gross": ("step", gross, {"units": "N", "long_name": "sum of the "
+                                                 "magnitudes of the wall friction forces"}),
             "stage": ("step", stage.astype(np.int8), {"units": "1", "long_name": "stage",
                                                       **STAGE_FLAGS}),
         },

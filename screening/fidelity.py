@@ -52,7 +52,7 @@ def fidelity_table(table, fill_density, press: Press, *, to_pressure=150e6, wall
     z_hat, r_hat = ref["z_hat"].values, ref["r_hat"].values
     q_ref = _q_field(ref, z_hat, r_hat)
     rows = []
-    for model, mesh, wall, res in runs:
+    for model, _mesh, wall, res in runs:
         q = _q_field(res, z_hat, r_hat)
         qmax = np.abs(q_ref).max()
         rows.append((model, res.attrs.get("mesh", ""), wall, 100 * l1_curves(res, ref),

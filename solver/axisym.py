@@ -392,13 +392,15 @@ class State:
 class Solver:
     """Newton solution of one increment of punch displacement at a time."""
 
-    def __init__(self, model: Model, mats, nrows, card, rho0, mu_of_rho, slip_length=None):
+    def __init__(self, model: Model, mats, nrows, card, rho0, mu_of_rho, slip_length=None,
+                 bottom_moves=False):
         self.m = model
         self.mats = mats
         self.nrows = nrows
         self.card = np.ascontiguousarray(card, dtype=np.int64)
         self.mu_of_rho = mu_of_rho
         self.slip_length = 1e-4 * model.height if slip_length is None else slip_length
+        self.bottom_moves = bottom_moves  # full double-ended model: the lower punch rises
         ng = model.ne * model.qp.shape[0]
         self.ng = ng
         nw = model.wall_r.shape[0]
@@ -432,14 +434,18 @@ class Solver:
         m = self.m
         s0 = self.state
         # initial guess: the previous increment scaled, or uniform axial strain
+        dbottom = -dtop if self.bottom_moves else 0.0
         if self.last_dtop != 0.0 and np.sign(self.last_dtop) == np.sign(dtop):
             dU = self.last_dU * (dtop / self.last_dtop)
         else:
             dU = np.zeros(m.ndof)
             zc = m.X[:, 1] + s0.U[1::2]
-            dU[1::2] = dtop * zc / (m.height + s0.U[m.top_z[0]])
+            zb = s0.U[m.bottom_z[0]]
+            zt = m.height + s0.U[m.top_z[0]]
+            dU[1::2] = dbottom + (dtop - dbottom) * (zc - zb) / (zt - zb)
         dU[m.fixed] = 0.0
         dU[m.top_z] = dtop
+        dU[m.bottom_z] = dbottom
         ee = np.empty_like(s0.ee)
         rho = np.empty_like(s0.rho)
         sig = np.empty_like(s0.sig)
@@ -522,7 +528,8 @@ def wall_pressure(model: Model, state: State, z_sensor: float) -> float:
     The nodal wall reactions divided by their tributary areas, interpolated in z.
     """
     z = model.X[model.wall_nodes, 1] + state.U[model.wall_z]
-    zz = np.concatenate([[0.0], z, [model.height + state.U[model.top_z[0]]]])
+    zz = np.concatenate([[state.U[model.bottom_z[0]]], z,
+                         [model.height + state.U[model.top_z[0]]]])
     length = 0.5 * (zz[2:] - zz[:-2])
     p = state.wall_normal / (TWO_PI * model.radius * length)
     return float(np.interp(z_sensor, z, p))
@@ -591,7 +598,7 @@ class _Recorder:
         self.rows = []
 
     def gap(self, state):
-        h = self.m.height + state.U[self.m.top_z[0]]
+        h = self.m.height + state.U[self.m.top_z[0]] - state.U[self.m.bottom_z[0]]
         return 2 * h if self.sym else h
 
     def record(self, state, stage):
@@ -614,6 +621,8 @@ def _fields_on_grid(model, state, n_r, n_z):
     from scipy.interpolate import RegularGridInterpolator
 
     nodal = gauss_fields(model, state)
+    if model.symmetric:
+        nodal["sigma_rz"][0, :] = 0.0  # shear vanishes on the symmetry plane
     ri = np.linspace(0, 1, model.nr + 1)
     zi = np.linspace(0, 1, model.nz + 1)
     r_hat = np.linspace(0, 1, n_r)
@@ -652,6 +661,7 @@ def compact_fem(
     sensor_height: float | None = None,
     field_grid: tuple[int, int] = (21, 21),
     max_wall_time: float = 300.0,
+    half_model: bool = True,
 ):
     """Axisymmetric FE die compaction of one formulation to one or several targets.
 
@@ -664,7 +674,9 @@ def compact_fem(
     each unloading branches from the state saved at its target. ``friction``: a
     coefficient, a ``(rho, mu)`` table pair or a function of density. ``mesh``: a name
     of :data:`MESHES` or ``(n_r, n_z)`` for the modelled part (the upper half when
-    double-ended). The die-wall sensor sits at mid-height for a double-ended press and
+    double-ended; ``half_model=False`` models the whole height with both punches moving,
+    to check the symmetry). The die-wall sensor sits at mid-height for a double-ended
+    press and
     at ``sensor_height`` (m above the lower punch, default a quarter of the fill height)
     for a single-ended one.
 
@@ -693,8 +705,9 @@ def compact_fem(
     order = np.argsort(targets)
     nr, nz = mesh_size(mesh)
     radius = die_diameter / 2
-    h_model = fill_height / 2 if double_ended else fill_height
-    model = build_model(nr, nz, radius, h_model, double_ended)
+    symmetric = double_ended and half_model
+    h_model = fill_height / 2 if symmetric else fill_height
+    model = build_model(nr, nz, radius, h_model, symmetric)
     if card is None:
         card = np.zeros(model.ne, dtype=np.int64)
     card = np.asarray(card, dtype=np.int64)
@@ -706,13 +719,16 @@ def compact_fem(
     rho0 = float(np.sum(rho0_elem * model.volumes) / model.volumes.sum()) if rho0_elem.ndim \
         else float(rho0_elem)
     mats, nrows = pack_tables(tables)
-    solver = Solver(model, mats, nrows, card, rho0_elem, _mu_function(friction))
+    solver = Solver(model, mats, nrows, card, rho0_elem, _mu_function(friction),
+                    bottom_moves=double_ended and not half_model)
     area = np.pi * radius**2
-    if double_ended:
+    if symmetric:
         z_sensor = 0.0
+    elif double_ended:
+        z_sensor = 0.5 * fill_height  # the die centre, where the punches meet
     else:
         z_sensor = 0.25 * fill_height if sensor_height is None else float(sensor_height)
-    rec = _Recorder(model, area, double_ended, z_sensor, fill_height)
+    rec = _Recorder(model, area, symmetric, z_sensor, fill_height)
     rec.record(solver.state, STAGE_LOAD)
     scale = 0.5 if double_ended else 1.0
 

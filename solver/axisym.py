@@ -269,6 +269,18 @@ def apply_constraints(indptr, indices, data, fixed):
                 data[k] = 0.0
 
 
+DENSE_LIMIT = 300  # below this many DOFs a dense solve beats SuperLU's overhead
+
+
+@njit(cache=True, nogil=True)
+def _dense(indptr, indices, data, n):
+    K = np.zeros((n, n))
+    for i in range(n):
+        for k in range(indptr[i], indptr[i + 1]):
+            K[i, indices[k]] = data[k]
+    return K
+
+
 # ----------------------------------------------------------------------------------
 # model set-up
 # ----------------------------------------------------------------------------------
@@ -491,12 +503,9 @@ class Solver:
                 return None, "non-finite residual"
             t0 = _time.perf_counter()
             apply_constraints(m.indptr, m.indices, self.data, m.fixed)
-            # the CSR arrays of K are the CSC arrays of K^T
-            KT = sp.csc_matrix((self.data, m.indices, m.indptr), shape=(m.ndof, m.ndof))
             try:
-                lu = spla.splu(KT)
-                step = -lu.solve(res, trans="T")
-            except RuntimeError:
+                step = -self._solve(res)
+            except (RuntimeError, np.linalg.LinAlgError):
                 return None, "singular tangent"
             self.time_solve += _time.perf_counter() - t0
             step[~free] = 0.0
@@ -505,6 +514,16 @@ class Solver:
             norm_old = norm
             dU = dU + step
         return None, "Newton did not converge"
+
+    def _solve(self, rhs):
+        """Solve K x = rhs: dense LAPACK for small models, SuperLU otherwise."""
+        m = self.m
+        if m.ndof <= DENSE_LIMIT:
+            K = _dense(m.indptr, m.indices, self.data, m.ndof)
+            return np.linalg.solve(K, rhs)
+        # the CSR arrays of K are the CSC arrays of K^T
+        KT = sp.csc_matrix((self.data, m.indices, m.indptr), shape=(m.ndof, m.ndof))
+        return spla.splu(KT).solve(rhs, trans="T")
 
     def accept(self, state, dtop):
         self.last_dU = state.U - self.state.U

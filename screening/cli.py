@@ -124,5 +124,9 @@ def fidelity(card, press_file, friction, single_ended, to_pressure, output):
         write_atomic(stamp(ds, "tabletscreen fidelity trade", {"card": card}), output)
 
 
+from .cli_data import import_csv as _import_csv  # noqa: E402
+
+main.add_command(_import_csv)
+
 if __name__ == "__main__":
     main()

@@ -175,7 +175,7 @@ def write_card(card: xr.Dataset, path, provenance: dict | None = None) -> None:
     write_atomic(stamp(card, title, provenance), path)
 
 
-def add_sigma_functions(card: xr.Dataset, sigma_max: float = 400e6, n: int = 81) -> xr.Dataset:
+def add_sigma_functions(card: xr.Dataset, sigma_max: float = 3e9, n: int = 161) -> xr.Dataset:
     """Tabulate rho_m(sigma_z) on loading and rho_out(sigma_z) from the card itself with
     the frictionless 0-D model (section 3.3 of the paper).
 
@@ -194,7 +194,7 @@ def add_sigma_functions(card: xr.Dataset, sigma_max: float = 400e6, n: int = 81)
     # keep the points where the stress reaches a new maximum: a strictly increasing grid
     keep = s > np.maximum.accumulate(np.concatenate([[-np.inf], s[:-1]]))
     s, rho_m, rho = s[keep], res["rho_m"].values[keep], res["rho"].values[keep]
-    grid = np.linspace(0.0, float(s[-1]), n)
+    grid = float(s[-1]) * np.linspace(0.0, 1.0, n) ** 2  # finer where rho changes fast
     out = card.drop_vars(["rho_m_load", "rho_out", "sigma"], errors="ignore")
     out = out.assign_coords(sigma=("sigma", grid, {"units": "Pa",
                                                    "long_name": "axial compaction stress"}))

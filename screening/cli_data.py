@@ -1,0 +1,45 @@
+"""``tabletscreen import-csv``: compaction-simulator exports (CSV + TOML) to a data set.
+
+Register on the main group in :mod:`screening.cli` with
+``from .cli_data import import_csv; main.add_command(import_csv)``. As in
+:mod:`screening.cli_card`, the command is wrapped by :func:`screening.cli._user_errors`
+looked up at call time, so this module imports before or after :mod:`screening.cli`.
+"""
+
+from __future__ import annotations
+
+from functools import wraps
+
+import click
+
+
+def _user_errors(fn):
+    """:func:`screening.cli._user_errors`, looked up at call time (no import cycle)."""
+
+    @wraps(fn)
+    def wrapper(*args, **kwargs):
+        from .cli import _user_errors as wrap
+
+        return wrap(fn)(*args, **kwargs)
+
+    return wrapper
+
+
+@click.command("import-csv")
+@click.argument("directory", metavar="DIR", type=click.Path())
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
+              help="Data set file to write (netCDF).")
+@_user_errors
+def import_csv(directory, output):
+    """Read the press exports in DIR (one CSV per compaction, described by DIR/dataset.toml;
+    see docs/csv-import.md) into a compaction data set. DIR may also be the TOML file."""
+    from .experiment import import_csv as read_directory
+    from .experiment import n_samples, write_dataset
+
+    ds = read_directory(directory)
+    write_dataset(ds, output)
+    n = n_samples(ds).values
+    n = n[n > 0]
+    click.echo(f"{ds.attrs.get('name') or directory}: {ds.sizes['tablet']} tablets, "
+               f"{int((n > 0).sum())} compactions (up to {ds.sizes['replicate']} replicates), "
+               f"{int(n.min())}..{int(n.max())} samples each -> {output}")

@@ -140,8 +140,9 @@ def _compose(weights: dict[str, float], cards) -> dict[str, float]:
 
 
 def _strictly_increasing(x, *ys):
-    keep = np.concatenate([[True], np.diff(x) > 1e-12])
-    keep &= x <= 1.0
+    """Keep the points where x reaches a new maximum (and x <= 1)."""
+    prev = np.maximum.accumulate(np.concatenate([[-np.inf], x[:-1]]))
+    keep = (x > prev + 1e-12) & (x <= 1.0)
     return (x[keep],) + tuple(y[keep] for y in ys)
 
 

@@ -134,7 +134,7 @@ def test_non_physical_demixing_is_detected():
     from MCC-starch data): a negative modulus is refused with the cause, not returned."""
     a = mix([STA, DCPD], [0.7, 0.3])
     b = mix([STA, DCPD], [0.5, 0.5])
-    b["E"].values[:] *= 1.3  # a 30 % stiffer measurement of the 50/50 blend
+    b["E"] = b["E"] * 1.3  # a 30 % stiffer measurement of the 50/50 blend
     with pytest.raises(UserError, match="Young's modulus is non-physical"):
         demix({"DCPD": 1.0}, [a, b])
 

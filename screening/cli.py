@@ -124,9 +124,11 @@ def fidelity(card, press_file, friction, single_ended, to_pressure, output):
         write_atomic(stamp(ds, "tabletscreen fidelity trade", {"card": card}), output)
 
 
+from .cli_cards import demix, mix, parametrise, validate  # noqa: E402
 from .cli_data import import_csv as _import_csv  # noqa: E402
 
-main.add_command(_import_csv)
+for _cmd in (_import_csv, parametrise, validate, mix, demix):
+    main.add_command(_cmd)
 
 if __name__ == "__main__":
     main()

@@ -312,8 +312,9 @@ def test_import_of_the_shipped_example():
     assert float(ds["mass"][1, 0]) == pytest.approx(467.69e-6)
     assert float(ds["out_height"][1, 0]) == pytest.approx(3.596e-3)
     assert float(ds["out_diameter"][1, 0]) == pytest.approx(11.314e-3)
-    np.testing.assert_array_equal(ds["F_radial_max"].values, [[58.0, 61.5], [152.0, np.nan]])
-    np.testing.assert_array_equal(ds["F_axial_max"].values, [[np.nan, np.nan], [410.0, np.nan]])
+    np.testing.assert_array_equal(ds["F_radial_max"].values, [[246.6, 249.0], [407.2, np.nan]])
+    np.testing.assert_array_equal(ds["F_axial_max"].values,
+                                  [[3718.0, np.nan], [6208.2, np.nan]])
     # plausible: MCC near 0.74 / 0.85 in die at 50 / 100 MPa, some elastic recovery
     peak_rho = ds["rho_m"].max("sample").values
     assert (abs(peak_rho[0] - 0.74) < 0.02).all() and (abs(peak_rho[1] - 0.85) < 0.02).all()

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from screening.library import MCC_TRUE_DENSITY, mcc_ph102_table
+from screening.parametrise import crushing_forces
 from solver.point import compact
 
 HERE = Path(__file__).resolve().parent
@@ -61,14 +62,19 @@ def main() -> None:
             d_out = DIE_MM * 1.003
             h_out = mass / (MCC_TRUE_DENSITY * float(res["rho"].values[-1])
                             * math.pi * (d_out * 1e-3 / 2) ** 2)
-            reps.append((name, mass * 1e6, h_out * 1e3, d_out))
+            # crushing forces from the true d and beta at the tablet's density (Eq 3-6)
+            prm = table.at(float(res["rho"].values[-1]))
+            fr, fa = crushing_forces(float(prm["d"]), float(prm["beta"]), d_out * 1e-3, h_out)
+            reps.append((name, mass * 1e6, h_out * 1e3, d_out, round(fr, 1), round(fa, 1)))
         tablets.append((target, reps))
     write_toml(tablets)
 
 
 def write_toml(tablets) -> None:
-    crush = {(0, 0): (58.0, None), (0, 1): (61.5, None), (1, 0): (152.0, 410.0),
-             (1, 1): (None, None)}
+    # which crushing tests were made: radial and axial on tablet 1 replicate 1 and
+    # tablet 2 replicate 1, radial only on tablet 1 replicate 2, none on the last
+    tested = {(0, 0): (True, True), (0, 1): (True, False), (1, 0): (True, True),
+              (1, 1): (False, False)}
     out = [
         '# Compaction-simulator export of one formulation (see docs/csv-import.md).',
         'name = "MCC PH-102, synthetic example"',
@@ -84,15 +90,15 @@ def write_toml(tablets) -> None:
     ]
     for t, (target, reps) in enumerate(tablets):
         out += ["", "[[tablets]]", f"target_pressure_MPa = {target}"]
-        for r, (name, mass_mg, h_mm, d_mm) in enumerate(reps):
+        for r, (name, mass_mg, h_mm, d_mm, f_r, f_a) in enumerate(reps):
             out += ["", "[[tablets.compactions]]", f'file = "{name}"',
                     f"mass_mg = {mass_mg:.2f}", f"out_height_mm = {h_mm:.3f}",
                     f"out_diameter_mm = {d_mm:.3f}"]
-            fr, fa = crush[t, r]
-            if fr is not None:
-                out.append(f"F_radial_max_N = {fr}")
-            if fa is not None:
-                out.append(f"F_axial_max_N = {fa}")
+            radial, axial = tested[t, r]
+            if radial:
+                out.append(f"F_radial_max_N = {f_r}")
+            if axial:
+                out.append(f"F_axial_max_N = {f_a}")
     (HERE / "dataset.toml").write_text("\n".join(out) + "\n")
 
 

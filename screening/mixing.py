@@ -265,6 +265,8 @@ def _line_positions(target, comps):
     C = np.array([[c.get(k, 0.0) for k in keys] for c in comps])
     D = C - T
     far = int(np.argmax(np.linalg.norm(D, axis=1)))
+    if np.linalg.norm(D[far]) < 1e-9:
+        raise UserError(f"demix: every known formulation has the target's composition {target}")
     u = D[far] / np.linalg.norm(D[far])
     t = D @ u
     off = np.linalg.norm(D - t[:, None] * u, axis=1)

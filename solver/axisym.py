@@ -38,6 +38,7 @@ stays rectilinear, as it does in a flat-faced die).
 
 from __future__ import annotations
 
+import functools
 import time as _time
 from dataclasses import dataclass
 
@@ -48,6 +49,7 @@ from numba import njit
 from skfem import Basis, ElementQuad1, ElementVector, MeshQuad
 from skfem.quadrature import get_quadrature
 from skfem.refdom import RefQuad
+from threadpoolctl import threadpool_limits
 
 from .dpc import RES_SIZE, W_SIZE, pack_tables, update_point
 from .errors import ParameterError
@@ -661,6 +663,20 @@ def _fields_on_grid(model, state, n_r, n_z):
     return r_hat, z_hat, out
 
 
+def _one_blas_thread(fn):
+    """Run ``fn`` on one BLAS thread: a simulation is one task on one core, and a
+    multi-threaded BLAS on a busy machine (or beside other Dask workers) costs many
+    times what it saves on these small dense solves."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        with threadpool_limits(limits=1, user_api="blas"):
+            return fn(*args, **kwargs)
+
+    return wrapper
+
+
+@_one_blas_thread
 def compact_fem(
     tables,
     fill_density: float,

@@ -97,7 +97,7 @@ def main():
                          "replicate variability 1.85 +- 1.12 %"))
     if "mixing" in only:
         rows = []
-        for k, (name, ds) in lib.items():
+        for name, ds in lib.values():
             c = json.loads(ds.attrs["composition"])
             if len(c) < 2:
                 continue

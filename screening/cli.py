@@ -126,8 +126,9 @@ def fidelity(card, press_file, friction, single_ended, to_pressure, output):
 
 from .cli_cards import demix, mix, parametrise, validate  # noqa: E402
 from .cli_data import import_csv as _import_csv  # noqa: E402
+from .cli_report import plot, report  # noqa: E402
 
-for _cmd in (_import_csv, parametrise, validate, mix, demix):
+for _cmd in (_import_csv, parametrise, validate, mix, demix, report, plot):
     main.add_command(_cmd)
 
 if __name__ == "__main__":

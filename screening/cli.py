@@ -124,11 +124,13 @@ def fidelity(card, press_file, friction, single_ended, to_pressure, output):
         write_atomic(stamp(ds, "tabletscreen fidelity trade", {"card": card}), output)
 
 
+from .cli_campaign import commands as _campaign_commands  # noqa: E402
 from .cli_cards import demix, mix, parametrise, validate  # noqa: E402
 from .cli_data import import_csv as _import_csv  # noqa: E402
 from .cli_report import plot, report  # noqa: E402
 
-for _cmd in (_import_csv, parametrise, validate, mix, demix, report, plot):
+for _cmd in (_import_csv, parametrise, validate, mix, demix, report, plot,
+             *_campaign_commands):
     main.add_command(_cmd)
 
 if __name__ == "__main__":

@@ -1,7 +1,10 @@
 """The bundled library of formulation cards, and how each one is built.
 
 ``python -m screening.library`` rebuilds ``campaigns/library/mcc-ph102.nc`` from the
-published tables copied unchanged into ``campaigns/library/sources/mcc-ph102/``.
+published tables copied unchanged into ``campaigns/library/sources/mcc-ph102/``, and
+``dcpd.nc`` and ``sta.nc``, the virtual press's ground-truth cards of dibasic calcium
+phosphate and pregelatinised starch (:mod:`screening.groundtruth`; built to literature
+magnitudes, not measured).
 
 The MCC Avicel PH-102 card
 --------------------------
@@ -87,6 +90,21 @@ def mcc_ph102_card(source: Path = MCC_SOURCE) -> xr.Dataset:
     return card
 
 
+def ground_truth_card(component: str) -> xr.Dataset:
+    """The virtual press's ground-truth card of ``component`` (DCPD or STA), with its
+    sigma-grid functions; see :mod:`screening.groundtruth` for how it is built."""
+    from .groundtruth import ground_truth
+
+    table, rho_t, rho0, mu = ground_truth(component)
+    names = {"DCPD": "dibasic calcium phosphate dihydrate (virtual press ground truth)",
+             "STA": "pregelatinised starch (virtual press ground truth)"}
+    card = make_card(table, true_density=rho_t, fill_density=rho0, wall_friction=mu,
+                     composition={component: 1.0}, route="measured",
+                     sources=["screening.groundtruth: literature magnitudes of DESIGN.md 6, "
+                              "tuned with the 0-D model"], name=names[component])
+    return add_sigma_functions(card)
+
+
 def build(library: Path = LIBRARY) -> list[Path]:
     """Write every bundled card into ``library``; returns the paths written."""
     path = library / "mcc-ph102.nc"
@@ -94,7 +112,13 @@ def build(library: Path = LIBRARY) -> list[Path]:
         "built_by": "screening.library.mcc_ph102_card",
         "fill_density_choice": "0.30: key of the cap hardening table (see module docstring)",
     })
-    return [path]
+    paths = [path]
+    for component in ("DCPD", "STA"):
+        p = library / f"{component.lower()}.nc"
+        write_card(ground_truth_card(component), p,
+                   provenance={"built_by": "screening.library.ground_truth_card"})
+        paths.append(p)
+    return paths
 
 
 if __name__ == "__main__":

@@ -1,0 +1,127 @@
+"""Campaign commands: plan, run, status, collect (DESIGN.md 4.5).
+
+``run`` exits 0 when every sample is ok, 3 when some simulations failed or some targets
+have no route, 1 on a user error (bad campaign file, busy or foreign run directory).
+"""
+
+from __future__ import annotations
+
+import sys
+
+import click
+
+
+def _errors(fn):
+    from functools import wraps
+
+    @wraps(fn)
+    def wrapper(*a, **k):
+        from .cli import _user_errors
+
+        return _user_errors(fn)(*a, **k)
+
+    return wrapper
+
+
+@click.command()
+@click.argument("campaign", type=click.Path(dir_okay=False))
+@click.option("--workers", type=int, default=None, help="Workers assumed for the estimate.")
+@_errors
+def plan(campaign, workers):
+    """List the targets, their routes, the number of simulations and an estimated time."""
+    from .campaign import load_campaign
+    from .campaign import plan as make_plan
+
+    click.echo(make_plan(load_campaign(campaign), workers).table())
+
+
+@click.command()
+@click.argument("campaign", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", type=click.Path(file_okay=False), default=None,
+              help="Run directory (default: the campaign's [output] run_dir).")
+@click.option("--resume", is_flag=True, help="Continue a run directory: finished tasks are "
+              "kept, only unfinished ones run.")
+@click.option("--workers", type=click.IntRange(1), default=None,
+              help="Local cluster workers (default: the campaign's, else one per core).")
+@click.option("--scheduler", default=None, help="Address of a running Dask scheduler.")
+@click.option("--scheduler-file", type=click.Path(dir_okay=False), default=None,
+              help="Scheduler file of a running Dask cluster.")
+@click.option("--no-progress", is_flag=True, help="No progress bar.")
+@_errors
+def run(campaign, output, resume, workers, scheduler, scheduler_file, no_progress):
+    """Run a campaign on Dask and collect RUN_DIR/cube.nc."""
+    from .campaign import load_campaign, run_campaign
+    from .errors import UserError
+
+    if scheduler and scheduler_file:
+        raise UserError("give --scheduler or --scheduler-file, not both")
+    c = load_campaign(campaign)
+    bar = {"bar": None, "last": 0}
+
+    def progress(done, total):
+        if no_progress:
+            return
+        if bar["bar"] is None:
+            bar["bar"] = click.progressbar(length=total, label=f"{c.name}", file=sys.stderr,
+                                           show_pos=True, show_eta=True)
+            bar["bar"].__enter__()
+        bar["bar"].update(done - bar["last"])
+        bar["last"] = done
+
+    try:
+        s = run_campaign(c, output, resume=resume, workers=workers, scheduler=scheduler,
+                         scheduler_file=scheduler_file, progress=progress)
+    finally:
+        if bar["bar"] is not None:
+            bar["bar"].__exit__(None, None, None)
+    ok = s.total - s.failed
+    click.echo(f"{s.run_dir}: {s.total} tasks ({s.skipped} already done, {s.ran} run), "
+               f"{ok} ok, {s.failed} failed, {s.unreachable} targets without a route; "
+               f"{s.wall_s:.1f} s -> {s.run_dir / 'cube.nc'}")
+    sys.exit(s.exit_code)
+
+
+@click.command()
+@click.argument("run_dir", type=click.Path(file_okay=False))
+@click.option("-v", "--verbose", is_flag=True, help="One line per sample.")
+@_errors
+def status(run_dir, verbose):
+    """Count finished, failed and pending samples of a run directory."""
+    from .store import RunStore
+
+    st = RunStore(run_dir).status()
+    c = st["counts"]
+    for row in st["rows"]:
+        if verbose or row[3] not in ("ok", "pending"):
+            click.echo(f"{row[0]:>5}  {row[1]:<32} {str(row[2]):<14} {row[3]:<9} {row[4]}")
+    click.echo(f"{run_dir}: {c['samples']} samples: {c['ok']} ok, {c['failed']} failed, "
+               f"{c['pending']} pending, {c['no route']} without a route")
+
+
+@click.command()
+@click.argument("run_dir", type=click.Path(file_okay=False))
+@_errors
+def collect(run_dir):
+    """Build RUN_DIR/cube.nc from the finished task files."""
+    from .store import RunStore
+
+    store = RunStore(run_dir)
+    cube = store.collect()
+    ok = int((cube["status"] == "ok").sum())
+    click.echo(f"{store.cube_path}: {cube.sizes['sample']} samples ({ok} ok) x "
+               f"{cube.sizes['level']} levels")
+
+
+commands = (plan, run, status, collect)
+
+
+@click.group()
+def campaign_cli():
+    """The campaign commands alone (``python -m screening.cli_campaign``)."""
+
+
+for _c in commands:
+    campaign_cli.add_command(_c)
+
+if __name__ == "__main__":
+    campaign_cli()

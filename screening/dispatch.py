@@ -1,0 +1,199 @@
+"""A Dask client for a campaign, and the submission loop.
+
+:func:`open_client` gives a client on, in order of precedence: a scheduler file, a
+scheduler address, or a new ``LocalCluster`` (processes, one thread per worker, one worker
+per core, scheduler and dashboard bound to 127.0.0.1). Nothing else in the code knows
+which one it got. Every worker gets ``OPENBLAS_NUM_THREADS=1`` (and the OMP, MKL and
+numexpr equivalents) before it starts (local cluster) and through :class:`WarmUp`
+(other clusters, which also tries threadpoolctl): a multi-threaded BLAS in each of two
+processes on two cores made one standard FEM 40 times slower here (28 s against 0.6 s).
+:class:`WarmUp` also runs one tiny simulation of the campaign's model on each worker as
+it joins, so numba compiles once per worker, not inside a timed task.
+
+:func:`run_tasks` keeps a sliding window of futures (``window``, default twice the
+workers' threads) and takes results with ``as_completed``. Each task has ``retries``
+Dask retries for exceptions; a worker that dies has its task rescheduled by the
+scheduler (a task that kills ``distributed.scheduler.allowed-failures`` workers ends as
+``KilledWorker``). Every exception that survives the retries becomes a failed task with
+its reason. Wall-clock budget: the FEM gets ``max_wall_time`` (it stops with a status),
+and the loop cancels any task that has been processing for longer than ``guard_s``,
+restarting its worker so that the stuck thread goes too.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from contextlib import contextmanager
+
+THREAD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+              "NUMEXPR_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}
+
+
+def _warm(model, mesh):
+    import numpy as np
+
+    from solver.dpc import DPCTable
+    from solver.press import Press, Scene, simulate
+
+    t = DPCTable(rho=[0.3, 0.99], E=[1e8, 1e10], nu=[0.1, 0.3], d=[1e4, 5e7],
+                 beta=[60, 65], R=[0.5, 1.0], pb=[1e6, 5e8])
+    simulate(t, 0.3, Press(friction=0.1), Scene(), to_density=0.5, model=model,
+             mesh="coarse" if model == "fem" else None, increments=20, wall_friction=0.1)
+    return np.nan
+
+
+try:  # the plugin base class; its import is cheap and always present with distributed
+    from distributed.diagnostics.plugin import WorkerPlugin
+except ImportError:  # pragma: no cover
+    WorkerPlugin = object
+
+
+class WarmUp(WorkerPlugin):
+    """Single-threaded BLAS and a numba warm-up on each worker as it starts."""
+
+    name = "tabletscreen-warmup"
+
+    def __init__(self, model="column", mesh=None):
+        self.model, self.mesh = model, mesh
+
+    def setup(self, worker):
+        os.environ.update(THREAD_ENV)
+        try:
+            from threadpoolctl import threadpool_limits
+
+            threadpool_limits(1)
+        except ImportError:
+            pass
+        try:
+            _warm(self.model, self.mesh)
+        except Exception:  # noqa: BLE001 - a failed warm-up only costs time later
+            pass
+
+
+@contextmanager
+def open_client(workers=None, scheduler=None, scheduler_file=None, model="column", mesh=None,
+                quiet=True):
+    """Yield a ``distributed.Client`` (see the module docstring for the precedence)."""
+    import dask
+    from distributed import Client
+
+    from .errors import UserError
+
+    cluster = None
+    with dask.config.set({"distributed.worker.daemon": True,
+                          "distributed.admin.system-monitor.gil.enabled": False,
+                          "distributed.nanny.pre-spawn-environ": dict(THREAD_ENV)}):
+        try:
+            if scheduler_file:
+                if not os.path.isfile(scheduler_file):
+                    raise UserError(f"{scheduler_file}: no such scheduler file")
+                client = Client(scheduler_file=scheduler_file, timeout="30s")
+            elif scheduler:
+                client = Client(scheduler, timeout="30s")
+            else:
+                from distributed import LocalCluster
+
+                n = workers or os.cpu_count() or 1
+                cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                       host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                                       env=dict(THREAD_ENV),
+                                       silence_logs=40 if quiet else 30)
+                client = Client(cluster)
+        except OSError as exc:
+            raise UserError(f"cannot reach the Dask scheduler "
+                            f"{scheduler_file or scheduler}: {exc}") from None
+        try:
+            client.register_plugin(WarmUp(model, mesh))
+            yield client
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+
+
+def n_threads(client) -> int:
+    return max(1, sum(client.nthreads().values()))
+
+
+def run_tasks(client, tasks, fn, args_of, on_result, on_failure, *, retries=1, window=None,
+              guard_s=None, poll=0.2):
+    """Run ``fn(*args_of(task))`` for every task; ``on_result(task, value)`` or
+    ``on_failure(task, reason)`` for each, in the driver, as tasks finish."""
+    from distributed import as_completed
+
+    pending = list(tasks)[::-1]
+    window = window or 2 * n_threads(client)
+    ac = as_completed([], with_results=False)
+    live: dict = {}              # future key -> (future, task)
+    started: dict = {}           # future key -> time first seen processing
+
+    def submit():
+        while pending and len(live) < window:
+            t = pending.pop()
+            f = client.submit(fn, *args_of(t), key=f"tabletscreen-{t['id']}-{time.time_ns()}",
+                              retries=retries, pure=False)
+            live[f.key] = (f, t)
+            ac.add(f)
+
+    submit()
+    while live:
+        if ac.has_ready():
+            for f in ac.next_batch(block=False):
+                if f.key not in live:        # cancelled by the guard, already reported
+                    continue
+                if f.status in ("pending", "lost"):
+                    # its result sat on a worker that died before we fetched it: the
+                    # scheduler computes it again; wait for that
+                    ac.add(f)
+                    continue
+                _, t = live.pop(f.key)
+                started.pop(f.key, None)
+                if f.status == "finished":
+                    try:
+                        on_result(t, f.result())
+                    except Exception as exc:  # noqa: BLE001 - e.g. an unpicklable result
+                        on_failure(t, f"result not stored: {exc!r}")
+                elif f.status == "cancelled":
+                    on_failure(t, "cancelled")
+                else:
+                    on_failure(t, _reason(f))
+                f.release()
+            submit()
+            continue
+        time.sleep(poll)
+        if guard_s:
+            _guard(client, live, started, guard_s, on_failure, ac)
+            submit()
+
+
+def _reason(f) -> str:
+    try:
+        exc = f.exception(timeout=5)
+    except Exception as e:  # noqa: BLE001
+        return f"{type(e).__name__}: {e}"
+    name = type(exc).__name__
+    if name == "KilledWorker":
+        return f"worker died while running it ({exc})"
+    return f"{name}: {exc}"
+
+
+def _guard(client, live, started, guard_s, on_failure, ac):
+    now = time.monotonic()
+    try:
+        proc = client.processing()
+    except Exception:  # noqa: BLE001 - the scheduler is busy; look again later
+        return
+    where = {k: w for w, keys in proc.items() for k in keys}
+    for k in list(live):
+        if k in where and k not in started:
+            started[k] = now
+        if k in started and now - started[k] > guard_s:
+            f, t = live.pop(k)
+            started.pop(k)
+            f.cancel()
+            on_failure(t, f"exceeded the wall-clock budget ({guard_s:.0f} s); cancelled")
+            try:
+                client.restart_workers([where[k]], timeout=60)
+            except Exception:  # noqa: BLE001
+                pass

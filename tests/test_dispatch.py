@@ -1,0 +1,70 @@
+"""Dask dispatch: a killed worker, a raising task, and the whole campaign run in-process."""
+
+import os
+import signal
+
+from test_campaign_lib import write_campaign
+
+from screening.campaign import load_campaign, run_campaign
+from screening.store import RunStore
+
+CAMP = """
+components = ["MCC", "DCPD", "STA"]
+library = ["library/*.nc"]
+[targets]
+design = "lattice"
+m = 3
+[stages]
+to_density = [0.7, 0.8]
+[scene]
+model = "fem"
+mesh = "coarse"
+[output]
+run_dir = "run"
+[dispatch]
+workers = 2
+retries = 1
+"""
+
+
+def _boom(x):
+    raise RuntimeError(f"task {x} exploded")
+
+
+def test_killed_worker_and_failing_task(tmp_path):
+    c = load_campaign(write_campaign(tmp_path, CAMP))
+    killed = []
+    state = {}
+
+    def on_start(client, n):
+        state["client"] = client
+        state["pids"] = list(client.run(os.getpid).values())
+
+    def progress(done, total):
+        if done == 3 and not killed:           # mid-run: tasks are in flight on both
+            os.kill(state["pids"][0], signal.SIGKILL)
+            killed.append(state["pids"][0])
+
+    s = run_campaign(c, progress=progress, on_start=on_start)
+    store = RunStore(tmp_path / "run")
+    assert killed and s.exit_code == 0 and s.failed == 0 and s.ran == s.total == 10, (
+        s, store.failures())
+    files = sorted(p.name for p in store.tasks.glob("*.nc"))
+    assert len(files) == 10 == len({t for t in files})
+    cube = store.collect()
+    assert list(cube.status.values) == ["ok"] * 10
+    assert len(set(cube.sample_id.values)) == 10
+
+    # an exception in a task becomes a failed task with its reason (after retries)
+    from screening import dispatch
+
+    got, failed = [], []
+    from distributed import Client, LocalCluster
+
+    with LocalCluster(n_workers=1, processes=False, dashboard_address=None) as cl, \
+            Client(cl) as client:
+        dispatch.run_tasks(client, [{"id": "a"}, {"id": "b"}],
+                           lambda t: t["id"] if t["id"] == "a" else _boom(t["id"]),
+                           lambda t: (t,), lambda t, v: got.append(v),
+                           lambda t, r: failed.append(r), retries=1)
+    assert got == ["a"] and len(failed) == 1 and "exploded" in failed[0], (got, failed)

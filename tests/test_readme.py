@@ -2,6 +2,7 @@
 
 import re
 import shlex
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -16,17 +17,30 @@ def blocks(lang):
     return re.findall(rf"```{lang}\n(.*?)```", README, flags=re.S)
 
 
-def test_the_main_job_and_its_python_snippet(tmp_path, monkeypatch):
-    main_job = next(b for b in blocks("bash") if "tabletscreen simulate" in b).strip()
-    cmd = main_job.split("&&")[-1].strip()
-    args = shlex.split(cmd)
-    assert args[0] == "tabletscreen"
-    args = [str(ROOT / a) if a.startswith("campaigns/") else a for a in args]
-    r = subprocess.run([sys.executable, "-m", "screening.cli", *args[1:]], cwd=tmp_path,
+def test_the_main_job_and_its_python_snippets(tmp_path, monkeypatch):
+    """The main job (campaign + report) and the README's xarray snippets, in a copy of
+    the campaigns folder so that the checkout stays clean."""
+    main_job = next(b for b in blocks("bash") if "tabletscreen run" in b).strip()
+    steps = [shlex.split(c.strip()) for c in main_job.split("&&") if "tabletscreen" in c]
+    work = tmp_path / "work"
+    shutil.copytree(ROOT / "campaigns", work / "campaigns",
+                    ignore=shutil.ignore_patterns("runs", "benchmark"))
+    for args in steps:
+        assert args[0] == "tabletscreen"
+        r = subprocess.run([sys.executable, "-m", "screening.cli", *args[1:]], cwd=work,
+                           capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+    assert (work / "campaigns/runs/quickstart/report/index.html").is_file()
+    monkeypatch.chdir(work)
+    cube_snippet = next(b for b in blocks("python") if "cube.nc" in b)
+    exec(compile(cube_snippet, "README.md", "exec"), {"__name__": "readme"})  # noqa: S102
+    # the single-simulation example and its snippet
+    r = subprocess.run([sys.executable, "-m", "screening.cli", "simulate",
+                        "campaigns/library/mcc-ph102.nc", "--model", "fem", "--mesh", "coarse",
+                        "--to-pressure", "200", "-o", "out/mcc-200MPa.nc"], cwd=work,
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    monkeypatch.chdir(tmp_path)
-    snippet = next(b for b in blocks("python") if "xr.open_dataset" in b)
+    snippet = next(b for b in blocks("python") if "mcc-200MPa" in b)
     exec(compile(snippet, "README.md", "exec"), {"__name__": "readme"})  # noqa: S102
 
 

@@ -45,11 +45,11 @@ def test_unreachable():
 
 
 def test_built_cards(tmp_path):
-    from test_campaign_lib import BUNDLED, ground_truth_card
+    from test_campaign_lib import BUNDLED
 
     from screening.formulation import composition_of, read_card
 
-    cards = {"M": read_card(BUNDLED / "mcc-ph102.nc"), "D": ground_truth_card("DCPD")}
+    cards = {"M": read_card(BUNDLED / "mcc-ph102.nc"), "D": read_card(BUNDLED / "dcpd.nc")}
     comps = ("MCC", "DCPD")
     known = {"M": (1.0, 0.0), "D": (0.0, 1.0)}
     r = routes.choose((0.4, 0.6), known)

@@ -127,9 +127,10 @@ def fidelity(card, press_file, friction, single_ended, to_pressure, output):
 from .cli_campaign import commands as _campaign_commands  # noqa: E402
 from .cli_cards import demix, mix, parametrise, validate  # noqa: E402
 from .cli_data import import_csv as _import_csv  # noqa: E402
+from .cli_lab import lab, lab_library  # noqa: E402
 from .cli_report import plot, report  # noqa: E402
 
-for _cmd in (_import_csv, parametrise, validate, mix, demix, report, plot,
+for _cmd in (_import_csv, parametrise, validate, mix, demix, report, plot, lab, lab_library,
              *_campaign_commands):
     main.add_command(_cmd)
 

@@ -1,0 +1,84 @@
+"""``tabletscreen lab`` and ``tabletscreen lab-library``: the virtual press.
+
+Click command objects to be registered on the main group in :mod:`screening.cli`; the
+user-error wrapper is looked up when a command runs (as in :mod:`screening.cli_card`), so
+this module can be imported before or after :mod:`screening.cli`.
+"""
+
+from __future__ import annotations
+
+from functools import wraps
+from pathlib import Path
+
+import click
+
+
+def _user_errors(fn):
+    """:func:`screening.cli._user_errors`, looked up at call time (no import cycle)."""
+
+    @wraps(fn)
+    def wrapper(*args, **kwargs):
+        from .cli import _user_errors as wrap
+
+        return wrap(fn)(*args, **kwargs)
+
+    return wrapper
+
+
+@click.command("lab")
+@click.argument("composition")
+@click.option("--tablets", type=int, default=6, show_default=True,
+              help="Target densities (the paper used 5 to 7).")
+@click.option("--replicates", type=int, default=10, show_default=True,
+              help="Compactions per target density.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Random seed.")
+@click.option("--mesh", default="standard", show_default=True,
+              help="FEM mesh of the modelled half: coarse, standard, fine or NRxNZ.")
+@click.option("--friction", type=float, default=None,
+              help="Die-wall friction coefficient (default: the ground truth).")
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
+              help="Data set to write (netCDF).")
+@_user_errors
+def lab(composition, tablets, replicates, seed, mesh, friction, output):
+    """Compact COMPOSITION (e.g. MCC=0.5,DCPD=0.25,STA=0.25) on the virtual press."""
+    from .lab import parse_composition, press_formulation, replicate_l1, write_dataset
+
+    comp = parse_composition(composition)
+    ds = press_formulation(comp, tablets=tablets, replicates=replicates, seed=seed,
+                           mesh=mesh, friction=friction)
+    write_dataset(ds, output)
+    _, l1 = replicate_l1(ds)
+    targets = ", ".join(f"{v:.3f}" for v in ds["target"].values)
+    click.echo(f"{ds.attrs['name']}: {ds.sizes['tablet']} tablets (rho_m {targets}) x "
+               f"{ds.sizes['replicate']} replicates, replicate L1 {100 * l1:.2f} %, "
+               f"{ds.attrs['failed_compactions']} failed -> {output}")
+
+
+@click.command("lab-library")
+@click.option("--seed", type=int, default=0, show_default=True, help="Random seed.")
+@click.option("--replicates", type=int, default=10, show_default=True,
+              help="Compactions per target density.")
+@click.option("--tablets", type=int, default=6, show_default=True,
+              help="Target densities per formulation.")
+@click.option("--mesh", default="standard", show_default=True, help="FEM mesh.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
+              help="Folder (default: campaigns/library/benchmark of the source tree).")
+@_user_errors
+def lab_library(seed, replicates, tablets, mesh, out_dir):
+    """Regenerate the benchmark library: the paper's 12 formulations on the virtual press."""
+    from .lab import build_library
+    from .library import LIBRARY
+
+    out = Path(out_dir) if out_dir else LIBRARY / "benchmark"
+
+    def log(row):
+        click.echo(f"{row['name']:<22} replicate L1 {100 * row['replicate_l1']:5.2f} %  "
+                   f"{row['failed']} failed  {row['seconds']:6.1f} s  "
+                   f"{row['bytes'] / 1e6:6.2f} MB -> {row['path']}")
+
+    rows = build_library(out, seed=seed, replicates=replicates, tablets=tablets, mesh=mesh,
+                         log=log)
+    total = sum(r["bytes"] for r in rows) / 1e6
+    mean = sum(r["replicate_l1"] for r in rows) / len(rows)
+    click.echo(f"{len(rows)} data sets, {total:.2f} MB, mean replicate L1 {100 * mean:.2f} % "
+               f"-> {out}")

@@ -301,13 +301,20 @@ def parametrise_report(ds: xr.Dataset, *, alpha: float = 0.03, where: str = "dat
     keys = ("sigma_z_A", "sigma_top_A", "sigma_bottom_A", "sigma_r_A", "height_A", "rho_m_A",
             "p_A", "q_A", "E", "nu", "rho_m_fill", "rho_eq18", "rho_hydrostatic")
     per = {k: np.full((nt, nrep), np.nan) for k in keys}
+    skipped: list[str] = []
     for i in range(nt):
         for j in range(nrep):
             c = {k: ds[k].isel(tablet=i, replicate=j).values for k in
                  ("sigma_top", "sigma_bottom", "sigma_r", "height", "rho_m")}
             if not np.isfinite(c["sigma_top"]).any():
                 continue  # a replicate that was not run
-            v = _compaction(c, f"{where}: tablet {i}, replicate {j}")
+            try:
+                v = _compaction(c, f"{where}: tablet {i}, replicate {j}")
+            except UserError as exc:
+                # one noisy compaction does not sink the data set: the tablet's other
+                # replicates carry it, and the card says what was left out
+                skipped.append(str(exc))
+                continue
             for k in keys:
                 per[k][i, j] = v[k]
     mass = ds["mass"].values.astype(float)
@@ -323,7 +330,9 @@ def parametrise_report(ds: xr.Dataset, *, alpha: float = 0.03, where: str = "dat
         tab["sigma_z_f"] = np.nanmean(sz_f, axis=1)
     if not np.isfinite(tab["p_A"]).all():
         i = int(np.argmin(np.isfinite(tab["p_A"])))
-        raise UserError(f"{where}: tablet {i} has no compaction data")
+        why = [s for s in skipped if f"tablet {i}," in s]
+        raise UserError(f"{where}: tablet {i} has no usable compaction"
+                        + (f" ({why[0]})" if why else ""))
     crushed = np.isfinite(tab["sigma_r_f"]) & np.isfinite(tab["sigma_z_f"])
     d = np.full(nt, np.nan)
     beta = np.full(nt, np.nan)
@@ -384,7 +393,8 @@ def parametrise_report(ds: xr.Dataset, *, alpha: float = 0.03, where: str = "dat
                      coords={"tablet": ds["tablet"].values if "tablet" in ds.coords
                              else np.arange(nt)})
     rep["rho"].attrs["long_name"] = f"tablet relative density ({density})"
-    rep.attrs.update(density=density, alpha=float(alpha), double_ended=int(double))
+    rep.attrs.update(density=density, alpha=float(alpha), double_ended=int(double),
+                     skipped_compactions=json.dumps(skipped))
     return rep
 
 
@@ -586,6 +596,7 @@ def parametrise(ds: xr.Dataset, *, alpha: float = 0.03, where: str = "data set",
         wall_friction_janssen=mu["janssen"],
         wall_friction_paper=mu["paper"],
         density_estimate=density,
+        skipped_compactions=rep.attrs["skipped_compactions"],
         fill_density_from=fill_how,
         tablet_rho=json.dumps(rho[order].tolist()),
         pb_high_fit=json.dumps(info["pb_high_fit"]),

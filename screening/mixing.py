@@ -97,9 +97,15 @@ class _Card:
         return np.interp(self.rho(s), self.rho_grid, self.card[name].values)
 
     def supported(self, s):
-        """True where rho(sigma) lies inside the card's table (no extrapolation)."""
+        """True where rho(sigma) lies inside the densities the card's data support: its
+        tablets' range for a parametrised card (attribute ``tablet_rho``), else its
+        table."""
         r = self.rho(s)
-        return (r >= self.rho_grid[0]) & (r <= self.rho_grid[-1])
+        lo, hi = self.rho_grid[0], self.rho_grid[-1]
+        if "tablet_rho" in self.card.attrs:
+            t = json.loads(self.card.attrs["tablet_rho"])
+            lo, hi = min(t), max(t)
+        return (r >= lo - 1e-9) & (r <= hi + 1e-9)
 
     def eps_total(self, s):
         """Eq 22's total volumetric strain in the die, ``ln(rho_m(sigma) / rho0)``.
@@ -395,24 +401,36 @@ def demix(target: dict[str, float], cards, names=None) -> xr.Dataset:
             b = 1 / xi[:, i] if k in HARMONIC else xi[:, i]
             sol = np.linalg.lstsq(Ai, b, rcond=None)[0][1]
             if k in HARMONIC:
-                if sol <= 0:
+                if sol <= 0 and supported[i]:
                     raise UserError(
                         f"demix: the demixed Young's modulus is non-physical (1/E = {sol:.3g} "
                         f"at sigma = {s[i] / 1e6:.1f} MPa): the target lies too far from "
                         "the known formulations")
-                sol = 1 / sol
+                # outside the data the section 3.4 corrections below replace it
+                sol = 1 / sol if sol > 0 else np.nan
             elif k in GEOMETRIC_DEMIX and sol <= 0:
                 # the paper's geometric mean keeps the cohesion positive
                 lg = np.log(np.maximum(xi[:, i], 1e-30))
                 sol = np.exp(np.linalg.lstsq(Ai, lg, rcond=None)[0][1])
             out[i] = sol
         params[k] = out
-    nu = params["nu"]
+    if not supported.any():
+        raise UserError("demix: no stress level is supported by the data of every input")
+    nu = params["nu"][supported]
     if (nu < 0).any() or (nu >= 0.5).any():
         bad = nu[(nu < 0) | (nu >= 0.5)][0]
         raise UserError(f"demix: the demixed Poisson's ratio {bad:.3g} is outside [0, 0.5)")
-    if (params["R"] <= 0).any() or (params["pb"] <= 0).any():
+    if (params["R"][supported] <= 0).any() or (params["pb"][supported] <= 0).any():
         raise UserError("demix: the demixed cap parameters (R, p_b) come out non-positive")
+    # beyond the supported range at the top, hold the last supported values (p_b: fit
+    # below); below it, E and p_b get the quadratic start, the others the first value
+    first, last = int(np.argmax(supported)), int(len(supported) - 1 - np.argmax(
+        supported[::-1]))
+    for k in PARAMETERS:
+        params[k][:first] = params[k][first] if k not in ("E", "pb") else params[k][:first]
+        params[k][last + 1:] = params[k][last]
+    params["nu"] = np.clip(params["nu"], 0.0, 0.49)
+    params["R"] = np.maximum(params["R"], 1e-3)
     params["beta"] = np.clip(params["beta"], 1.0, 89.0)
     params["alpha"] = np.clip(params["alpha"], 0.0, 0.2)
     # section 3.4 corrections

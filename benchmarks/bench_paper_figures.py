@@ -55,9 +55,11 @@ def comp(m, d, s):
 def row(label, card, ds, mesh):
     t0 = time.perf_counter()
     tab = validate(card, ds, mesh=mesh)
-    return (label, float(np.nanmean(tab.L1_mean)), float(np.nanstd(tab.L1_mean)),
-            float(np.nanmean(tab.variability_mean)), time.perf_counter() - t0,
-            ", ".join(sorted(set(tab.status.values.tolist()))))
+    finite = np.isfinite(tab.L1_mean.values)
+    m = float(np.mean(tab.L1_mean.values[finite])) if finite.all() else float("nan")
+    s = float(np.std(tab.L1_mean.values[finite])) if finite.all() else float("nan")
+    return (label, m, s, float(np.nanmean(tab.variability_mean)), time.perf_counter() - t0,
+            ", ".join(sorted(set(tab.status.values.tolist())))[:70])
 
 
 def table(title, rows, goal=None):
@@ -69,11 +71,13 @@ def table(title, rows, goal=None):
             lines.append(f"{label:<44}{'failed':>18}{'':>16}{'':>8}  {st}")
         else:
             lines.append(f"{label:<44}{m:>10.2f} +- {s:<4.2f}{v:>14.2f} %{t:>7.1f}s  {st}")
-    ok = [r for r in rows if r[1] is not None]
+    ok = [r for r in rows if r[1] is not None and np.isfinite(r[1])]
     if ok:
         allm = np.array([r[1] for r in ok])
-        lines.append(f"{'mean over formulations':<44}{allm.mean():>10.2f} +- "
-                     f"{allm.std():<4.2f}{np.mean([r[3] for r in ok]):>14.2f} %")
+        lines.append(f"{'mean over the ' + str(len(ok)) + ' that ran':<44}{allm.mean():>10.2f}"
+                     f" +- {allm.std():<4.2f}{np.mean([r[3] for r in ok]):>14.2f} %")
+    lines.append(f"{'failed (route refused or simulation stopped)':<44}"
+                 f"{len(rows) - len(ok):>10d} of {len(rows)}")
     return "\n".join(lines)
 
 

@@ -7,28 +7,14 @@ User errors (:class:`~screening.errors.UserError`, and the solver's
 from __future__ import annotations
 
 import sys
-from functools import wraps
 
 import click
 
-from solver.errors import ParameterError
-
 from . import __version__
+from .cli_errors import user_errors as _user_errors
 from .errors import UserError
 
 MPA = 1e6
-
-
-def _user_errors(fn):
-    @wraps(fn)
-    def wrapper(*args, **kwargs):
-        try:
-            return fn(*args, **kwargs)
-        except (UserError, ParameterError) as exc:
-            click.echo(f"tabletscreen: error: {exc}", err=True)
-            sys.exit(1)
-
-    return wrapper
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})

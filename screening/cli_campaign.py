@@ -10,17 +10,7 @@ import sys
 
 import click
 
-
-def _errors(fn):
-    from functools import wraps
-
-    @wraps(fn)
-    def wrapper(*a, **k):
-        from .cli import _user_errors
-
-        return _user_errors(fn)(*a, **k)
-
-    return wrapper
+from .cli_errors import user_errors as _errors
 
 
 @click.command()

@@ -1,32 +1,19 @@
 """``tabletscreen card``: formulation cards in and out of Abaqus material definitions.
 
-Registered on the main group at the end of :mod:`screening.cli`. The commands are wrapped
-by :func:`screening.cli._user_errors`, imported when a command runs, so that this module
-can be imported before or after :mod:`screening.cli`.
+Registered on the main group at the end of :mod:`screening.cli`; user errors are handled
+by :func:`screening.cli_errors.user_errors`.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-from functools import wraps
 from pathlib import Path
 
 import click
 
+from .cli_errors import user_errors as _user_errors
 from .errors import UserError
-
-
-def _user_errors(fn):
-    """:func:`screening.cli._user_errors`, looked up at call time (no import cycle)."""
-
-    @wraps(fn)
-    def wrapper(*args, **kwargs):
-        from .cli import _user_errors as wrap
-
-        return wrap(fn)(*args, **kwargs)
-
-    return wrapper
 
 
 def parse_composition(text: str) -> dict[str, float]:

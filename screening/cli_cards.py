@@ -8,21 +8,12 @@ from pathlib import Path
 
 import click
 
+from .cli_errors import user_errors as _errors
 from .errors import UserError
 
 MIX_HELP = "CARD=W pairs: card files and their weight fractions."
 
 
-def _errors(fn):
-    from functools import wraps
-
-    @wraps(fn)
-    def wrapper(*a, **k):
-        from .cli import _user_errors
-
-        return _user_errors(fn)(*a, **k)
-
-    return wrapper
 
 
 def _sha(path) -> str:

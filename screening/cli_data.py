@@ -1,28 +1,14 @@
 """``tabletscreen import-csv``: compaction-simulator exports (CSV + TOML) to a data set.
 
-Register on the main group in :mod:`screening.cli` with
-``from .cli_data import import_csv; main.add_command(import_csv)``. As in
-:mod:`screening.cli_card`, the command is wrapped by :func:`screening.cli._user_errors`
-looked up at call time, so this module imports before or after :mod:`screening.cli`.
+Registered on the main group in :mod:`screening.cli`; user errors are handled by
+:func:`screening.cli_errors.user_errors`.
 """
 
 from __future__ import annotations
 
-from functools import wraps
-
 import click
 
-
-def _user_errors(fn):
-    """:func:`screening.cli._user_errors`, looked up at call time (no import cycle)."""
-
-    @wraps(fn)
-    def wrapper(*args, **kwargs):
-        from .cli import _user_errors as wrap
-
-        return wrap(fn)(*args, **kwargs)
-
-    return wrapper
+from .cli_errors import user_errors as _user_errors
 
 
 @click.command("import-csv")

@@ -1,28 +1,16 @@
 """``tabletscreen lab`` and ``tabletscreen lab-library``: the virtual press.
 
-Click command objects to be registered on the main group in :mod:`screening.cli`; the
-user-error wrapper is looked up when a command runs (as in :mod:`screening.cli_card`), so
-this module can be imported before or after :mod:`screening.cli`.
+Click command objects registered on the main group in :mod:`screening.cli`; user errors
+are handled by :func:`screening.cli_errors.user_errors`.
 """
 
 from __future__ import annotations
 
-from functools import wraps
 from pathlib import Path
 
 import click
 
-
-def _user_errors(fn):
-    """:func:`screening.cli._user_errors`, looked up at call time (no import cycle)."""
-
-    @wraps(fn)
-    def wrapper(*args, **kwargs):
-        from .cli import _user_errors as wrap
-
-        return wrap(fn)(*args, **kwargs)
-
-    return wrapper
+from .cli_errors import user_errors as _user_errors
 
 
 @click.command("lab")

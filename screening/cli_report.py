@@ -1,30 +1,17 @@
 """``tabletscreen report RUN_DIR`` and ``tabletscreen plot RESULT.nc``.
 
-Click command objects to be registered on the main group in :mod:`screening.cli`; the
-user-error wrapper is looked up when a command runs, so this module imports before or
-after :mod:`screening.cli`.
+Click command objects registered on the main group in :mod:`screening.cli`; user errors
+are handled by :func:`screening.cli_errors.user_errors`.
 """
 
 from __future__ import annotations
 
-from functools import wraps
 from pathlib import Path
 
 import click
 
+from .cli_errors import user_errors as _errors
 from .errors import UserError
-
-
-def _errors(fn):
-    """:func:`screening.cli._user_errors`, looked up at call time (no import cycle)."""
-
-    @wraps(fn)
-    def wrapper(*args, **kwargs):
-        from .cli import _user_errors
-
-        return _user_errors(fn)(*args, **kwargs)
-
-    return wrapper
 
 
 @click.command("report")

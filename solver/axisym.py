@@ -816,7 +816,8 @@ def compact_fem(
                 break
             continue
         if kind == "pressure" and sigma_top(new) >= goal:
-            new, info, step_d = _cut_to_stress(solver, step_d, goal, sigma_top, new, info)
+            new, info, step_d = _cut_to_stress(solver, step_d, goal, sigma_top, new, info,
+                                               1e-6 * goal, 1e-3 * goal)
             if new is None:
                 status = f"could not meet the target pressure: {info}"
                 break
@@ -864,31 +865,35 @@ def compact_fem(
     return results[0] if scalar else results
 
 
-def _cut_to_stress(solver, step_d, goal, sigma_top, new, info, tol=1e-6):
-    """Shorten the last increment so that the punch stress equals ``goal`` (secant)."""
-    s0 = sigma_top(solver.state)
-    lo, f_lo = 0.0, s0 - goal
+def _cut_to_stress(solver, step, goal, sigma_top, new, info, tol, accept):
+    """Shorten the last increment ``step`` so that the punch stress equals ``goal`` (Pa).
+
+    Regula falsi on the fraction of the increment between the current state and ``new``
+    (which bracket the goal), to ``tol``; returns ``(state, info, step)`` or, when no
+    fraction comes within ``accept``, ``(None, reason, step)``.
+    """
+    lo, f_lo = 0.0, sigma_top(solver.state) - goal
     hi, f_hi = 1.0, sigma_top(new) - goal
-    best = (new, info, step_d)
+    best = (new, info, step)
     for _ in range(30):
         frac = hi - f_hi * (hi - lo) / (f_hi - f_lo) if f_hi != f_lo else 0.5 * (lo + hi)
         if not lo < frac < hi:
             frac = 0.5 * (lo + hi)
-        cand, inf = solver.step(frac * step_d)
+        cand, inf = solver.step(frac * step)
         if cand is None:
             hi = frac
             continue
         f = sigma_top(cand) - goal
-        best = (cand, inf, frac * step_d)
-        if abs(f) <= tol * goal:
+        best = (cand, inf, frac * step)
+        if abs(f) <= tol:
             return best
-        if f > 0:
+        if (f > 0) == (f_hi > 0):
             hi, f_hi = frac, f
         else:
             lo, f_lo = frac, f
-    if abs(sigma_top(best[0]) - goal) <= 1e-3 * goal:
+    if abs(sigma_top(best[0]) - goal) <= accept:
         return best
-    return None, "secant on the last increment did not converge", step_d
+    return None, "secant on the last increment did not converge", step
 
 
 def _unload(solver, rec, tables, card, model, area, n_unload, max_wall_time, sigma_top):
@@ -917,7 +922,8 @@ def _unload(solver, rec, tables, card, model, area, n_unload, max_wall_time, sig
         s = sigma_top(new)
         if s <= 1e-9 * peak:
             if s < -1e-6 * peak:
-                new, info, du = _cut_to_stress_zero(solver, du, peak, sigma_top, new, info)
+                new, info, du = _cut_to_stress(solver, du, 0.0, sigma_top, new, info,
+                                               1e-6 * peak, 1e-4 * peak)
                 if new is None:
                     return f"unloading stopped: {info}"
             solver.accept(new, du)
@@ -928,29 +934,6 @@ def _unload(solver, rec, tables, card, model, area, n_unload, max_wall_time, sig
         if info <= 4:
             du = min(du * 1.5, du_nominal)
     return "unloading did not release the punch force"
-
-
-def _cut_to_stress_zero(solver, du, peak, sigma_top, new, info):
-    lo, f_lo = 0.0, sigma_top(solver.state)
-    hi, f_hi = 1.0, sigma_top(new)
-    best = (new, info, du)
-    for _ in range(30):
-        frac = hi - f_hi * (hi - lo) / (f_hi - f_lo) if f_hi != f_lo else 0.5 * (lo + hi)
-        if not lo < frac < hi:
-            frac = 0.5 * (lo + hi)
-        cand, inf = solver.step(frac * du)
-        if cand is None:
-            hi = frac
-            continue
-        f = sigma_top(cand)
-        best = (cand, inf, frac * du)
-        if abs(f) <= 1e-6 * peak:
-            return best
-        if f > 0:
-            lo, f_lo = frac, f
-        else:
-            hi, f_hi = frac, f
-    return best
 
 
 def _result(model, rows, load_fields, unload_fields, rho0, fill_height, die_diameter,

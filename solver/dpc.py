@@ -495,12 +495,7 @@ def _solve_local(kind, mat, n, rho_n, ev_tr, eq_tr, x, w, r):
             dv = dv_prev + lam * sv
             dq = dq_prev + lam * sq
             continue
-        p_dv = w[W_DK] * rho * (ev_tr - dv) - K
-        q_dv = 3.0 * w[W_DG] * rho * (eq_tr - dq)
-        j11 = r[R1P] * p_dv + r[R1Q] * q_dv + r[R1RHO] * rho + r[R1DV]
-        j12 = -r[R1Q] * G3 + r[R1DQ]
-        j21 = r[R2P] * p_dv + r[R2Q] * q_dv + r[R2RHO] * rho + r[R2DV]
-        j22 = -r[R2Q] * G3 + r[R2DQ]
+        j11, j12, j21, j22 = _jacobian(rho, ev_tr, eq_tr, dv, dq, w, r)
         det = j11 * j22 - j12 * j21
         if det == 0.0 or not np.isfinite(det):
             return 0
@@ -523,8 +518,8 @@ def _solve_local(kind, mat, n, rho_n, ev_tr, eq_tr, x, w, r):
 
 
 @njit(cache=True, nogil=True)
-def _sensitivities(kind, rho, ev_tr, eq_tr, dv, dq, w, r):
-    """d(dv, dq)/d(ev_tr, eq_tr) at a converged local solution (implicit function)."""
+def _jacobian(rho, ev_tr, eq_tr, dv, dq, w, r):
+    """d(r1, r2)/d(dv, dq) through p, q and rho (``rho = rho_n exp(dv)``)."""
     K = w[W_K]
     G3 = 3.0 * w[W_G]
     p_dv = w[W_DK] * rho * (ev_tr - dv) - K
@@ -533,6 +528,15 @@ def _sensitivities(kind, rho, ev_tr, eq_tr, dv, dq, w, r):
     j12 = -r[R1Q] * G3 + r[R1DQ]
     j21 = r[R2P] * p_dv + r[R2Q] * q_dv + r[R2RHO] * rho + r[R2DV]
     j22 = -r[R2Q] * G3 + r[R2DQ]
+    return j11, j12, j21, j22
+
+
+@njit(cache=True, nogil=True)
+def _sensitivities(kind, rho, ev_tr, eq_tr, dv, dq, w, r):
+    """d(dv, dq)/d(ev_tr, eq_tr) at a converged local solution (implicit function)."""
+    K = w[W_K]
+    G3 = 3.0 * w[W_G]
+    j11, j12, j21, j22 = _jacobian(rho, ev_tr, eq_tr, dv, dq, w, r)
     det = j11 * j22 - j12 * j21
     b11 = r[R1P] * K
     b12 = r[R1Q] * G3

@@ -109,6 +109,7 @@ DIE_DIAMETER = 11.28e-3
 PUNCH_SPEED = 0.2e-3
 TABLET_HEIGHT_AT_08 = 3.5e-3
 P_MAX = 250 * MPA
+SINGLE_ENDED_SENSOR = 1.5e-3  # m above the fixed lower punch: inside the densest tablet
 P_MIN = 20 * MPA
 COHESIVE_STRENGTH = 0.15 * MPA
 
@@ -352,11 +353,13 @@ def _grid_weights(res: xr.Dataset) -> np.ndarray:
     return np.outer(wz, wr)
 
 
-def _grid_cards(res: xr.Dataset, card, mesh) -> np.ndarray:
+def _grid_cards(res: xr.Dataset, card, mesh, double_ended: bool = True) -> np.ndarray:
     """The element (hence card index) each field-grid node lies in, on the logical grid
-    of the modelled upper half (the field grid covers the mirrored whole tablet)."""
+    of the modelled part: the upper half when double-ended (the field grid covers the
+    mirrored whole tablet), the whole height when single-ended."""
     nr, nz = mesh_size(mesh)
-    zl = np.abs(2 * res["z_hat"].values - 1)
+    z = res["z_hat"].values
+    zl = np.abs(2 * z - 1) if double_ended else z
     iz = np.minimum((zl * nz).astype(int), nz - 1)
     ir = np.minimum((res["r_hat"].values * nr).astype(int), nr - 1)
     return np.asarray(card)[iz[:, None] * nr + ir[None, :]]
@@ -368,7 +371,8 @@ def _mean_field_density(res: xr.Dataset) -> float:
     return float(np.sum(w * res["rho"].isel(field_stage=-1).values) / w.sum())
 
 
-def _out_of_die(res: xr.Dataset, bl: Blend, card, mesh, solid_volume: float):
+def _out_of_die(res: xr.Dataset, bl: Blend, card, mesh, solid_volume: float,
+                double_ended: bool = True):
     """Plastic density and dimensions (m) of the ejected, stress-free tablet.
 
     The elastic volumetric strain ``p / K`` left after unloading (K the bulk modulus
@@ -379,7 +383,7 @@ def _out_of_die(res: xr.Dataset, bl: Blend, card, mesh, solid_volume: float):
     f = res.isel(field_stage=-1)
     p = f["p"].values
     rho = f["rho"].values
-    cards = _grid_cards(res, card, mesh)
+    cards = _grid_cards(res, card, mesh, double_ended)
     E = np.empty_like(rho)
     nu = np.empty_like(rho)
     for i, t in enumerate(bl.tables):
@@ -402,9 +406,10 @@ def _out_of_die(res: xr.Dataset, bl: Blend, card, mesh, solid_volume: float):
 
 
 def _one_replicate(bl: Blend, targets, rng, *, mesh, assignment, h0, hardness, friction,
-                   max_wall_time):
+                   max_wall_time, double_ended=True):
     """Run one fill; returns the FE results per target and the fill's masses etc."""
-    vol = element_volumes(mesh, height=h0 / 2)
+    halves = 2.0 if double_ended else 1.0  # the FE model is the upper half when double-ended
+    vol = element_volumes(mesh, height=h0 / halves)
     card = assign_components(bl.y0, vol, rng, assignment)
     fill_factor = 1.0 + FILL_SCATTER * rng.standard_normal()
     local = 1.0 + LOCAL_SCATTER * rng.standard_normal(vol.size)
@@ -413,15 +418,17 @@ def _one_replicate(bl: Blend, targets, rng, *, mesh, assignment, h0, hardness, f
     tables = [_scaled(t, pb_factor) for t in bl.tables]
     mu = friction * np.exp(FRICTION_SCATTER * rng.standard_normal())
     rho0 = float(np.sum(fill_e * vol) / vol.sum())
-    solid_volume = 2.0 * float(np.sum(fill_e * vol))  # m3, both halves
-    mass = 2.0 * float(np.sum(fill_e * bl.true_densities[card] * vol))
+    solid_volume = halves * float(np.sum(fill_e * vol))  # m3
+    mass = halves * float(np.sum(fill_e * bl.true_densities[card] * vol))
     area = np.pi * DIE_DIAMETER**2 / 4
     mass_nominal = bl.true_density * bl.fill_density * area * h0
     gaps = mass_nominal / (bl.true_density * area * np.asarray(targets))
     to_density = np.minimum(rho0 * h0 / gaps, 0.995)
     res = compact_fem(tables, fill_e, card=card, to_density=list(to_density), friction=mu,
-                      double_ended=True, mesh=mesh, fill_height=h0, die_diameter=DIE_DIAMETER,
-                      punch_speed=PUNCH_SPEED, max_wall_time=max_wall_time)
+                      double_ended=double_ended, mesh=mesh, fill_height=h0,
+                      die_diameter=DIE_DIAMETER, punch_speed=PUNCH_SPEED,
+                      sensor_height=None if double_ended else SINGLE_ENDED_SENSOR,
+                      max_wall_time=max_wall_time)
     y_actual = np.bincount(card, weights=vol, minlength=len(bl.y0)) / vol.sum()
     return res, dict(mass=mass, solid_volume=solid_volume, rho0=rho0, pb_factor=pb_factor,
                      card=card,
@@ -464,6 +471,7 @@ def press_formulation(
     noise: bool = True,
     targets=None,
     max_wall_time: float = 300.0,
+    double_ended: bool = True,
 ) -> xr.Dataset:
     """Compact a formulation on the virtual press: the data set of DESIGN.md 4.2.
 
@@ -472,8 +480,11 @@ def press_formulation(
     data set reproducible (the stream is also keyed by the composition). ``mesh``: the FE
     mesh of the modelled upper half (``coarse`` 4x4, ``standard`` 8x8, or NRxNZ).
     ``friction``: the die-wall coefficient (default: the ground truth). ``targets``:
-    nominal in-die densities instead of the planned ones. Returned stamped with the CF
-    attributes (write with :func:`write_dataset`).
+    nominal in-die densities instead of the planned ones. ``double_ended=False``: the
+    lower punch stays put, the whole height is modelled, and the die-wall sensor sits
+    1.5 mm above the lower punch (the press on which Eq 7's Janssen estimator can measure
+    the wall friction). Returned stamped with the CF attributes (write with
+    :func:`write_dataset`).
     """
     from . import __version__
     from .ncio import stamp
@@ -510,7 +521,8 @@ def press_formulation(
         for attempt in range(MAX_ATTEMPTS):
             res, fill = _one_replicate(bl, targets, rng, mesh=mesh, assignment=assignment,
                                        h0=h0, hardness=hardness_scatter, friction=mu,
-                                       max_wall_time=max_wall_time)
+                                       max_wall_time=max_wall_time,
+                                       double_ended=double_ended)
             if all(_compaction_ok(r) for r in res) or attempt == MAX_ATTEMPTS - 1:
                 break
             retries += 1  # a fill the FEM could not press: draw a new one, as a lab would
@@ -538,7 +550,7 @@ def press_formulation(
                 continue
             # out-of-die tablet: release of the elastic strain left after unloading
             rho_out, t_out, d_out = _out_of_die(r, bl, fill["card"], mesh,
-                                                fill["solid_volume"])
+                                                fill["solid_volume"], double_ended)
             per["out_height"][i, j] = t_out + noise_f * DIMENSION_NOISE * rng.standard_normal()
             per["out_diameter"][i, j] = d_out + noise_f * DIMENSION_NOISE * rng.standard_normal()
             sr, sz = _strength(bl, rho_out)
@@ -625,12 +637,13 @@ def press_formulation(
     ds.attrs.update(
         true_density=bl.true_density,
         die_diameter=DIE_DIAMETER,
-        sensor_height=h0 / 2,
-        sensor_position="die centre: the punches stay centred on it (double-ended), so it "
-                        "reads the tablet's mid-height",
+        sensor_height=h0 / 2 if double_ended else SINGLE_ENDED_SENSOR,
+        sensor_position=("die wall, 1.5 mm above the fixed lower punch" if not double_ended
+                         else "die centre: the punches stay centred on it (double-ended), so it "
+                         "reads the tablet's mid-height"),
         fill_height=h0,
         composition=json.dumps(bl.composition),
-        double_ended=1,
+        double_ended=int(double_ended),
         fill_density=bl.fill_density,
         wall_friction=mu,
         punch_speed=PUNCH_SPEED,

@@ -260,3 +260,20 @@ def test_cli_lab_user_errors(comp, tmp_path):
     assert r.exit_code == 1
     assert r.output.count("\n") == 1 and "error" in r.output
     assert not (tmp_path / "x.nc").exists()
+
+
+def test_janssen_recovers_the_virtual_press_friction_single_ended():
+    """Issue 4's friction must-show on the virtual press itself: on a single-ended press
+    (sensor 1.5 mm above the fixed lower punch) the Janssen estimator of Eq 7 recovers
+    the wall friction of the heterogeneous, noisy FE compactions within 10 % (it
+    converges from below with the mesh: 0.138 on 8x8, 0.149 on 8x16, 0.154 on 12x24,
+    0.158 on 16x32 for a true 0.161). A double-ended press with a centred sensor carries
+    no friction signal in its punch stresses (see docs/parametrise.md)."""
+    from screening.parametrise import parametrise
+
+    ds = lab.press_formulation({"MCC": 1.0}, tablets=4, replicates=2, seed=1, mesh=(12, 24),
+                               double_ended=False)
+    assert ds.attrs["double_ended"] == 0 and ds.attrs["sensor_height"] == pytest.approx(1.5e-3)
+    card = parametrise(ds, friction="janssen")
+    assert card.attrs["wall_friction_estimator"] == "janssen"
+    assert abs(card.attrs["wall_friction"] / ds.attrs["wall_friction"] - 1) < 0.10

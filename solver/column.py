@@ -68,7 +68,7 @@ import numpy as np
 import xarray as xr
 from numba import njit
 
-from .dpc import RES_SIZE, W_SIZE, DPCTable, describe_status, update_point
+from .dpc import RES_SIZE, W_SIZE, DPCTable, _bracket, _row, describe_status, update_point
 from .errors import ParameterError
 from .point import STAGE_FLAGS, STAGE_LOAD, STAGE_UNLOAD
 
@@ -101,21 +101,11 @@ PLASTIC_MASK = 15  # status bits of the segment (SUBSTEPPED flag removed)
 @njit(cache=True, nogil=True)
 def _mu(rt, mt, rho):
     """Friction coefficient at density ``rho`` (linear, constant beyond) and its slope."""
-    m = rt.shape[0]
-    if m == 1 or rho <= rt[0]:
-        return mt[0], 0.0
-    if rho >= rt[m - 1]:
-        return mt[m - 1], 0.0
-    lo = 0
-    hi = m - 1
-    while hi - lo > 1:
-        mid = (lo + hi) // 2
-        if rt[mid] <= rho:
-            lo = mid
-        else:
-            hi = mid
-    s = (mt[hi] - mt[lo]) / (rt[hi] - rt[lo])
-    return mt[lo] + s * (rho - rt[lo]), s
+    lo, hi, f = _bracket(rt, rt.shape[0], rho)
+    v, dv = _row(mt, lo, hi, f)
+    if hi == lo:
+        return v, 0.0
+    return v, dv / (rt[hi] - rt[lo])
 
 
 @njit(cache=True, nogil=True)

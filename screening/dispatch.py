@@ -26,6 +26,8 @@ import os
 import time
 from contextlib import contextmanager
 
+from distributed.diagnostics.plugin import WorkerPlugin
+
 THREAD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
               "NUMEXPR_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}
 
@@ -43,10 +45,6 @@ def _warm(model, mesh):
     return np.nan
 
 
-try:  # the plugin base class; its import is cheap and always present with distributed
-    from distributed.diagnostics.plugin import WorkerPlugin
-except ImportError:  # pragma: no cover
-    WorkerPlugin = object
 
 
 class WarmUp(WorkerPlugin):

@@ -480,6 +480,7 @@ def manifest_of(p: Plan) -> dict:
             "samples": [{"index": s.index, "id": s.id, "point": list(s.point), "label": s.label,
                          "route": s.route.method if s.route else None,
                          "route_description": s.route.describe() if s.route else "",
+                         "route_score": float(s.route.score) if s.route else None,
                          "task": s.task["id"] if s.task else None, "reason": s.reason}
                         for s in p.samples]}
 

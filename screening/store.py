@@ -337,9 +337,12 @@ class RunStore:
         status = np.empty(n, dtype=object)
         route = np.empty(n, dtype=object)
         route_detail = np.empty(n, dtype=object)
+        score = np.full(n, np.nan)
         for i, (s, t) in enumerate(zip(m["samples"], tasks, strict=True)):
             route[i] = s["route"] or "none"
             route_detail[i] = s["route_description"] or s["reason"]
+            if s.get("route_score") is not None:
+                score[i] = s["route_score"]
             if t is None:
                 status[i] = ("no route: " + s["reason"]) if s["task"] is None else (
                     "failed: " + fails[s["task"]] if s["task"] in fails else "pending")
@@ -364,6 +367,9 @@ class RunStore:
             "route": ("sample", route, {"units": "1", "long_name": "prediction route"}),
             "route_detail": ("sample", route_detail,
                              {"units": "1", "long_name": "route inputs and weights"}),
+            "extrapolation_distance": ("sample", score, {
+                "units": "1", "long_name": "route distance: the largest distance from the "
+                "target to an input, extrapolation penalised (screening.routes)"}),
             "level_status": (("sample", "level"), lstat,
                              {"units": "1", "long_name": "simulation status per level"}),
         }

@@ -115,13 +115,13 @@ def n_threads(client) -> int:
 
 
 def run_tasks(client, tasks, fn, args_of, on_result, on_failure, *, retries=1, window=None,
-              guard_s=None, poll=0.2):
+              guard_s=None, poll=0.005, guard_every=1.0):
     """Run ``fn(*args_of(task))`` for every task; ``on_result(task, value)`` or
     ``on_failure(task, reason)`` for each, in the driver, as tasks finish."""
     from distributed import as_completed
 
     pending = list(tasks)[::-1]
-    window = window or 2 * n_threads(client)
+    window = window or 4 * n_threads(client)
     ac = as_completed([], with_results=False)
     live: dict = {}              # future key -> (future, task)
     started: dict = {}           # future key -> time first seen processing
@@ -135,6 +135,7 @@ def run_tasks(client, tasks, fn, args_of, on_result, on_failure, *, retries=1, w
             ac.add(f)
 
     submit()
+    last_guard = time.monotonic()
     while live:
         if ac.has_ready():
             for f in ac.next_batch(block=False):
@@ -159,8 +160,10 @@ def run_tasks(client, tasks, fn, args_of, on_result, on_failure, *, retries=1, w
                 f.release()
             submit()
             continue
+        # a short poll keeps short tasks flowing; the guard asks the scheduler less often
         time.sleep(poll)
-        if guard_s:
+        if guard_s and time.monotonic() - last_guard > guard_every:
+            last_guard = time.monotonic()
             _guard(client, live, started, guard_s, on_failure, ac)
             submit()
 

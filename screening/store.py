@@ -160,7 +160,9 @@ def task_dataset(task: dict, card: xr.Dataset | None, results: list | None,
         if res.attrs.get("model") == "fem" and "q" in res:
             if fields is None:
                 fields = {k: np.full((L, 2, grid.size, grid.size), np.nan) for k in FIELD_VARS}
-            f = res.interp(z_hat=grid, r_hat=grid)
+            same = (np.array_equal(res["z_hat"].values, grid)
+                    and np.array_equal(res["r_hat"].values, grid))
+            f = res if same else res.interp(z_hat=grid, r_hat=grid)  # the FEM's grid is ours
             for k in FIELD_VARS:
                 if k in f:
                     for j, st in enumerate(("load", "unload")):

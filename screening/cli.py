@@ -103,8 +103,12 @@ def fidelity(card, press_file, friction, single_ended, to_pressure, output):
         press = replace(press, double_ended=False)
     if friction is not None:
         press = replace(press, friction=friction)
-    ds = fidelity_table(card_table(c, card), rho0, press, to_pressure=to_pressure * MPA,
-                        wall_friction=float(c.attrs["wall_friction"]))
+    from .fidelity import LEVELS
+
+    with click.progressbar(length=len(LEVELS), label="fidelity levels", file=sys.stderr) as bar:
+        ds = fidelity_table(card_table(c, card), rho0, press, to_pressure=to_pressure * MPA,
+                            wall_friction=float(c.attrs["wall_friction"]),
+                            progress=lambda: bar.update(1))
     click.echo(format_table(ds))
     if output:
         write_atomic(stamp(ds, "tabletscreen fidelity trade", {"card": card}), output)

@@ -38,8 +38,9 @@ def _q_field(res, z_hat, r_hat):
 
 
 def fidelity_table(table, fill_density, press: Press, *, to_pressure=150e6, wall_friction=0.2,
-                   levels=LEVELS) -> xr.Dataset:
-    """Run every level and return the trade table as a Dataset on dim ``level``."""
+                   levels=LEVELS, progress=None) -> xr.Dataset:
+    """Run every level and return the trade table as a Dataset on dim ``level``;
+    ``progress()`` is called after each level."""
     runs = []
     for model, mesh in levels:
         simulate(table, fill_density, press, Scene(), to_pressure=to_pressure, model=model,
@@ -48,6 +49,8 @@ def fidelity_table(table, fill_density, press: Press, *, to_pressure=150e6, wall
         res = simulate(table, fill_density, press, Scene(), to_pressure=to_pressure,
                        model=model, mesh=mesh, wall_friction=wall_friction)
         runs.append((model, mesh, time.perf_counter() - t0, res))
+        if progress:
+            progress()
     ref = runs[-1][3]
     z_hat, r_hat = ref["z_hat"].values, ref["r_hat"].values
     q_ref = _q_field(ref, z_hat, r_hat)

@@ -34,9 +34,7 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -48,6 +46,7 @@ from solver.errors import ParameterError
 
 from .errors import UserError
 from .formulation import make_card, sources_of
+from .ncio import write_text_atomic
 
 UNIT_SYSTEMS = {"MPa-mm": 1e6, "SI": 1.0}  # Pa per stress unit of the file
 DEFAULT_TRUE_DENSITY = 1500.0  # kg m-3, a placeholder: Abaqus files carry no true density
@@ -672,18 +671,6 @@ C
 """
 
 
-def _write_text_atomic(text: str, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def usdfld_path(path) -> Path:
     """Where :func:`write_inp` puts the USDFLD of ``path``: ``STEM_usdfld.f`` beside it."""
     path = Path(path)
@@ -703,6 +690,6 @@ def write_inp(card: xr.Dataset, path, units: str = "MPa-mm",
     path = Path(path)
     fortran = usdfld_path(path)
     lines = _header(card, units, fortran) + material_lines(card, units, material_name)
-    _write_text_atomic(usdfld_source(float(card.attrs["fill_density"])), fortran)
-    _write_text_atomic("\n".join(lines) + "\n", path)
+    write_text_atomic(usdfld_source(float(card.attrs["fill_density"])), fortran)
+    write_text_atomic("\n".join(lines) + "\n", path)
     return path, fortran

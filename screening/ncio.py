@@ -36,25 +36,37 @@ def stamp(ds: xr.Dataset, title: str, provenance: dict | None = None) -> xr.Data
     return ds
 
 
-def write_atomic(ds: xr.Dataset, path: str | os.PathLike) -> Path:
-    """Write ``ds`` to ``path`` through a temporary file in the same folder and a rename,
-    so that a reader never sees a half-written file and an old file survives a crash."""
+def _replace_atomically(path, write) -> Path:
+    """Run ``write(tmp)`` on a temporary file beside ``path``, flush it to disk and rename
+    it over ``path``: a reader never sees a half-written file and an old file survives a
+    crash. The file gets the usual permissions (mkstemp's 0600 is not what a user
+    expects)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
-        ds.to_netcdf(tmp, engine="netcdf4")
+        write(tmp)
         with open(tmp, "rb") as fh:
             os.fsync(fh.fileno())
         umask = os.umask(0)
         os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 is not what a user expects
+        os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def write_atomic(ds: xr.Dataset, path: str | os.PathLike) -> Path:
+    """Write ``ds`` to netCDF at ``path`` atomically (see :func:`_replace_atomically`)."""
+    return _replace_atomically(path, lambda tmp: ds.to_netcdf(tmp, engine="netcdf4"))
+
+
+def write_text_atomic(text: str, path: str | os.PathLike) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` atomically (see :func:`_replace_atomically`)."""
+    return _replace_atomically(path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
 
 
 def open_netcdf(path: str | os.PathLike, what: str) -> xr.Dataset:

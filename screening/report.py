@@ -54,8 +54,6 @@ from __future__ import annotations
 import base64
 import html
 import json
-import os
-import tempfile
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -65,6 +63,7 @@ import xarray as xr
 
 from . import __version__, plots
 from .errors import UserError
+from .ncio import write_text_atomic
 
 REQUIRED = ("composition",)
 SUMMARIES = {
@@ -488,19 +487,6 @@ def render_html(rep: Report, dpi: int = 90) -> str:
     return "\n".join(parts)
 
 
-def _write_text_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600; the page is meant to be shared
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def find_inputs(run_dir: Path) -> tuple[list[Path], Path | None]:
     """Data sets (``RUN_DIR/datasets/*.nc``) and the trade table (``RUN_DIR/fidelity.nc``)
     the report uses when the caller names none."""
@@ -535,5 +521,5 @@ def make_report(run_dir, datasets=None, fidelity=None) -> tuple[Path, Report]:
         fidelity = open_netcdf(fidelity, "fidelity trade table")
     rep = build_report(cube_path, datasets=datasets, fidelity=fidelity)
     out = run_dir / "report" / "index.html"
-    _write_text_atomic(out, render_html(rep))
+    write_text_atomic(render_html(rep), out)
     return out, rep

@@ -46,17 +46,34 @@ def parse_composition(text: str, where: str = "composition") -> dict[str, float]
 @click.option("--friction-estimator", type=click.Choice(["janssen", "paper"]),
               default="janssen", show_default=True,
               help="Eq 7 with K measured at the sensor (single-ended data) or K from beta.")
+@click.option("--wall-friction", type=float, default=None,
+              help="Use this die-wall friction coefficient (e.g. measured single-ended) "
+                   "instead of estimating it.")
+@click.option("--friction-correction/--no-friction-correction", default=True,
+              show_default=True,
+              help="Take the tablet's height-averaged stresses at A (Janssen) instead of "
+                   "the mean punch stress.")
+@click.option("--cap-points", type=click.Choice(["loading", "tablets"]), default="loading",
+              show_default=True,
+              help="pb also from the loading curves between and below the tablets, or "
+                   "only at the tablets (the paper).")
 @_errors
-def parametrise(dataset, output, alpha, friction_estimator):
+def parametrise(dataset, output, alpha, friction_estimator, wall_friction,
+                friction_correction, cap_points):
     """Turn a compaction data set into a formulation card (Eq 1-8, 13-18)."""
     from .experiment import read_dataset
     from .formulation import write_card
     from .parametrise import parametrise as run
 
     ds = read_dataset(dataset)
-    card = run(ds, alpha=alpha, where=str(dataset), friction=friction_estimator)
+    card = run(ds, alpha=alpha, where=str(dataset), friction=friction_estimator,
+               wall_friction=wall_friction, friction_correction=friction_correction,
+               cap_points=cap_points)
     write_card(card, output, provenance={"dataset": str(dataset), "sha256": _sha(dataset),
-                                         "alpha": alpha, "friction": friction_estimator})
+                                         "alpha": alpha, "friction": friction_estimator,
+                                         "wall_friction": wall_friction,
+                                         "friction_correction": friction_correction,
+                                         "cap_points": cap_points})
     click.echo(f"{output}: {card.sizes['rho']} densities {float(card.rho[0]):.3f}.."
                f"{float(card.rho[-1]):.3f}, wall friction {card.attrs['wall_friction']:.3f} "
                f"({card.attrs['wall_friction_estimator']})")

@@ -38,7 +38,7 @@ import warnings
 
 import numpy as np
 import xarray as xr
-from scipy.optimize import OptimizeWarning, curve_fit
+from scipy.optimize import OptimizeWarning, brentq, curve_fit
 
 from solver.dpc import DPCTable
 
@@ -48,11 +48,13 @@ from .formulation import make_card
 SQRT13 = math.sqrt(13.0)
 DENSITY_CHOICES = ("eq18", "hydrostatic", "out_of_die")
 FRICTION_ESTIMATORS = ("janssen", "paper")
+CAP_POINTS = ("loading", "tablets")
 E_START = 0.1e9  # section 3.4: the low-density extrapolations start at 0.1 GPa ...
 PB_START = 1.0e6  # ... and 1.0 MPa at the fill density
 PB_WINDOW = 0.05  # section 3.4: pb fitted on the highest 0.05-wide window of rho
 PB_CAP = 100.0  # bound: pb(1) <= PB_CAP * pb at the densest tablet
 LINEAR_CAP = 2.0  # bound: d, R, E at rho = 1 <= LINEAR_CAP * value at the densest tablet
+MIN_POINT_GAP = 2e-3  # a loading-curve point this close to a tablet's density is dropped
 NOISE = 1e-3  # a punch stress above NOISE * peak counts as "loaded" (fill density)
 
 
@@ -163,6 +165,25 @@ def cap_residual(p, q, pa, R, d, beta, alpha):
     return np.sqrt((p - pa) ** 2 + (R * q / A) ** 2) - R * (d + pa * np.tan(np.radians(beta)))
 
 
+def p_a_on_cap(p, q, R, d, beta, alpha):
+    """p_a (Pa) of the cap (Eq 10) through (p, q) for a given eccentricity R.
+
+    Eq 10 minus its right side falls monotonically in p_a between the shear apex
+    ``-d / tan(b)`` and ``p``, so there is one root when (p, q) lies below the shear line
+    (``q / A < d + p tan(b)``); NaN otherwise. Used for the loading-curve points, where
+    R is interpolated from the tablets rather than taken from Eq 16.
+    """
+    t = math.tan(math.radians(float(beta)))
+
+    def f(pa):
+        return float(cap_residual(p, q, pa, R, d, beta, alpha))
+
+    lo, hi = -float(d) / t * (1 - 1e-12), float(p)
+    if not (f(lo) > 0 > f(hi)):
+        return float("nan")
+    return brentq(f, lo, hi, xtol=1e-9 * max(abs(p), 1.0))
+
+
 def density_eq18(rho_m_A, sigma_z_A, E, nu):
     """Eq 18: plastic relative density at A, the uniaxial elastic strain removed.
 
@@ -203,6 +224,33 @@ def friction_paper(sigma_T, sigma_r, z, die_diameter, beta):
     if not (z > 0 and sigma_r > 0):
         return K, float("nan")
     return K, die_diameter / (4 * K * z) * math.log(K * float(sigma_T) / float(sigma_r))
+
+
+def janssen_mean_stress(sigma_p, sigma_r_sensor, length, z_sensor, die_diameter, mu):
+    """The tablet's height-averaged axial and radial stress under Janssen wall friction.
+
+    With ``K = sigma_r / sigma_z`` and full sliding, ``sigma_z(z) = sigma_p exp(-4 mu K z /
+    D)`` from a moving punch face (stress ``sigma_p``) over the friction ``length`` (the
+    tablet height single-ended, half of it double-ended); the sensor, ``z_sensor`` from
+    that face, reads ``K sigma_z(z_sensor)``, which fixes K (fixed point; ``4 mu K z / D``
+    is small). Returns ``(mean sigma_z, mean sigma_r, K)``, ``mean sigma_z = sigma_p (1 -
+    exp(-y)) / y`` with ``y = 4 mu K length / D`` (Pa, Pa, 1). Works on arrays.
+    """
+    sp = np.asarray(sigma_p, float)
+    sr = np.asarray(sigma_r_sensor, float)
+    c = 4 * float(mu) / float(die_diameter)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        K0 = np.where(sp > 0, sr / sp, 0.0)
+        # K exp(-a K) = K0 has a root only below its maximum, at K = 1 / a; a noisy
+        # sample beyond it (punch stress near 0) takes that maximum
+        a = np.maximum(c * np.asarray(z_sensor, float), 1e-300)
+        K = np.minimum(K0, 1 / a)
+        for _ in range(40):
+            K = np.minimum(K0 * np.exp(a * K), 1 / a)
+        y = c * K * length
+        g = np.where(y > 1e-12, -np.expm1(-y) / np.where(y > 1e-12, y, 1.0), 1.0)
+    sz = sp * g
+    return sz, K * sz, K
 
 
 # ----------------------------------------------------------------------------------
@@ -280,7 +328,9 @@ def _check(ds, where):
 
 
 def parametrise_report(ds: xr.Dataset, *, alpha: float = 0.03, where: str = "data set",
-                       density: str = "hydrostatic") -> xr.Dataset:
+                       density: str = "hydrostatic", friction: str = "janssen",
+                       wall_friction: float | None = None,
+                       friction_correction: bool = True) -> xr.Dataset:
     """Per-tablet values of the parametrisation (dim ``tablet``), replicates averaged.
 
     Per compaction: A, E, nu, the three densities and both friction estimates; these
@@ -289,6 +339,15 @@ def parametrise_report(ds: xr.Dataset, *, alpha: float = 0.03, where: str = "dat
     (Eq 5-6), and p_a, R, pb (Eq 16-17) from the tablet means of p_A and q_A. Also
     reported: ``p_a_printed`` (the formula as printed) and the cap residuals of both
     (Eq 10 at A, relative to p_A).
+
+    Wall friction: both estimators per compaction (Eq 7-8, DESIGN.md 5); the one used
+    (``friction``, the paper's when Janssen has no signal, or ``wall_friction`` when the
+    user gives it) is in the attributes. With ``friction_correction`` (the default) the
+    stresses at A are the tablet's height-averaged ones under that friction
+    (:func:`janssen_mean_stress`) instead of the mean punch stress and the sensor
+    reading, so that a simulation with the card's wall friction gives back the punch
+    stress instead of counting the friction twice; ``sigma_z_A`` etc. are then the
+    corrected values and ``sigma_z_punch_A`` the raw mean punch stress.
     """
     if density not in DENSITY_CHOICES:
         raise UserError(f"{where}: density = {density!r}, expected one of {DENSITY_CHOICES}")
@@ -354,14 +413,6 @@ def parametrise_report(ds: xr.Dataset, *, alpha: float = 0.03, where: str = "dat
         order = np.argsort(rho[crushed])
         for arr in (d, beta):
             arr[~crushed] = np.interp(rho[~crushed], rho[crushed][order], arr[crushed][order])
-    pa = p_a_at_A(tab["p_A"], tab["q_A"], d, beta, alpha)
-    R = eccentricity(tab["p_A"], tab["q_A"], pa, beta, alpha)
-    pb = yield_stress(pa, R, d, beta)
-    pa_pr = p_a_printed(tab["p_A"], tab["q_A"], d, beta, alpha)
-    with np.errstate(invalid="ignore"):
-        R_pr = eccentricity(tab["p_A"], tab["q_A"], pa_pr, beta, alpha)
-    res = cap_residual(tab["p_A"], tab["q_A"], pa, R, d, beta, alpha) / tab["p_A"]
-    res_pr = cap_residual(tab["p_A"], tab["q_A"], pa_pr, R_pr, d, beta, alpha) / tab["p_A"]
     # wall friction at A, per compaction then averaged
     mu = {e: np.full((nt, nrep), np.nan) for e in FRICTION_ESTIMATORS}
     K = {e: np.full((nt, nrep), np.nan) for e in FRICTION_ESTIMATORS}
@@ -381,7 +432,40 @@ def parametrise_report(ds: xr.Dataset, *, alpha: float = 0.03, where: str = "dat
         warnings.simplefilter("ignore", RuntimeWarning)
         fr = {f"{n}_{e}": np.nanmean(v[e], axis=1) for n, v in (("mu", mu), ("K", K))
               for e in FRICTION_ESTIMATORS}
-    units = {"sigma_z_A": "Pa", "sigma_top_A": "Pa", "sigma_bottom_A": "Pa", "sigma_r_A": "Pa",
+    used = friction if np.isfinite(fr[f"mu_{friction}"]).any() else "paper"
+    if wall_friction is not None:
+        used, mu_used = "given", float(wall_friction)
+    else:
+        vals = fr[f"mu_{used}"]
+        mu_used = float(np.nanmean(vals)) if np.isfinite(vals).any() else 0.0
+    mu_used = float(np.clip(mu_used, 0.0, 4.99))
+    tab["sigma_z_punch_A"] = tab["sigma_z_A"].copy()
+    if friction_correction and mu_used > 0:
+        L = per["height_A"] * (0.5 if double else 1.0)
+        zs = 0.5 * per["height_A"] if double else per["height_A"] - z_sensor
+        sz_c, sr_c, _ = janssen_mean_stress(
+            per["sigma_z_A"] if double else per["sigma_top_A"], per["sigma_r_A"], L, zs,
+            D_die, mu_used)
+        p_c, q_c = p_q(sz_c, sr_c)
+        rho_c = {"rho_eq18": density_eq18(per["rho_m_A"], sz_c, per["E"], per["nu"]),
+                 "rho_hydrostatic": density_hydrostatic(per["rho_m_A"], p_c, per["E"],
+                                                        per["nu"])}
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            for k, v in (("sigma_z_A", sz_c), ("sigma_r_A", sr_c), ("p_A", p_c),
+                         ("q_A", q_c), *rho_c.items()):
+                tab[k] = np.nanmean(v, axis=1)
+        rho = tab[rho_key]
+    pa = p_a_at_A(tab["p_A"], tab["q_A"], d, beta, alpha)
+    R = eccentricity(tab["p_A"], tab["q_A"], pa, beta, alpha)
+    pb = yield_stress(pa, R, d, beta)
+    pa_pr = p_a_printed(tab["p_A"], tab["q_A"], d, beta, alpha)
+    with np.errstate(invalid="ignore"):
+        R_pr = eccentricity(tab["p_A"], tab["q_A"], pa_pr, beta, alpha)
+    res = cap_residual(tab["p_A"], tab["q_A"], pa, R, d, beta, alpha) / tab["p_A"]
+    res_pr = cap_residual(tab["p_A"], tab["q_A"], pa_pr, R_pr, d, beta, alpha) / tab["p_A"]
+    units = {"sigma_z_A": "Pa", "sigma_z_punch_A": "Pa", "sigma_top_A": "Pa",
+             "sigma_bottom_A": "Pa", "sigma_r_A": "Pa",
              "height_A": "m", "p_A": "Pa", "q_A": "Pa", "E": "Pa", "sigma_r_f": "Pa",
              "sigma_z_f": "Pa", "d": "Pa", "beta": "degree", "p_a": "Pa", "p_a_printed": "Pa",
              "pb": "Pa"}
@@ -394,7 +478,9 @@ def parametrise_report(ds: xr.Dataset, *, alpha: float = 0.03, where: str = "dat
                              else np.arange(nt)})
     rep["rho"].attrs["long_name"] = f"tablet relative density ({density})"
     rep.attrs.update(density=density, alpha=float(alpha), double_ended=int(double),
-                     skipped_compactions=json.dumps(skipped))
+                     skipped_compactions=json.dumps(skipped), wall_friction=mu_used,
+                     wall_friction_estimator=used,
+                     friction_correction=int(bool(friction_correction and mu_used > 0)))
     return rep
 
 
@@ -498,6 +584,51 @@ def build_table(rho, values: dict, fill_density: float, alpha: float = 0.03):
     return DPCTable(rho=grid, alpha=np.full(grid.size, float(alpha)), **table), info
 
 
+def _friction_geometry(ds, rep):
+    """``(mu, die diameter, double-ended, sensor height)`` for the friction correction of
+    the loading-curve points (mu 0: none)."""
+    mu = float(rep.attrs["wall_friction"]) if int(rep.attrs["friction_correction"]) else 0.0
+    return (mu, float(ds.attrs["die_diameter"]), bool(int(ds.attrs.get("double_ended", 1))),
+            float(ds.attrs.get("sensor_height", float("nan"))))
+
+
+def _with_loading_points(ds, table, rho, vals, rho_m_A, fill, alpha, info, friction):
+    """The tablets' table with pb from the loading-curve points added.
+
+    Only pb changes: E, nu, d, beta, R and alpha stay the tablets' (interpolated onto the
+    added densities). pb runs through the tablets and the points, the section 3.4
+    quadratic from 1.0 MPa at the fill up to the lowest point (points below
+    ``2 x PB_START`` are left out so that the quadratic keeps its start), and the
+    high-density fit over the densest window of tablets and points. Returns
+    ``(table, info, number of points used)``."""
+    from .loading_curve import loading_points
+
+    pts = loading_points(ds, table, rho_m_A, fill, alpha, friction)
+    if pts["rho"].size == 0:
+        return table, info, 0
+    far = np.min(np.abs(pts["rho"][:, None] - rho[None, :]), axis=1) > MIN_POINT_GAP
+    use = (pts["rho"] > fill) & (pts["rho"] < rho[-1]) & np.isfinite(pts["pb"]) \
+        & (pts["pb"] >= 2 * PB_START) & far
+    if not use.any():
+        return table, info, 0
+    known_r = np.concatenate([rho, pts["rho"][use]])
+    known_pb = np.concatenate([vals["pb"], pts["pb"][use]])
+    o = np.argsort(known_r)
+    known_r, known_pb = known_r[o], known_pb[o]
+    grid = np.union1d(table.rho, known_r)
+    out = {k: np.interp(grid, table.rho, getattr(table, k))
+           for k in ("E", "nu", "d", "beta", "R", "alpha")}
+    pb = np.interp(grid, known_r, known_pb)
+    low = grid < known_r[0]
+    slope = (known_pb[1] - known_pb[0]) / (known_r[1] - known_r[0])
+    pb[low] = _quadratic_start(fill, min(PB_START, 0.5 * known_pb[0]), known_r[0],
+                               known_pb[0], slope)(grid[low])
+    high = grid > rho[-1]
+    pb[high], fit = _pb_high(known_r, known_pb, grid[high])
+    info = {**info, "pb_high_fit": fit}
+    return DPCTable(rho=grid, pb=np.maximum.accumulate(pb), **out), info, int(use.sum())
+
+
 def sigma_functions(ds: xr.Dataset, rho_m_A, rho_tab, fill_density, n: int = 81):
     """rho_m(sigma_z) on loading and rho(rho_m) (DESIGN.md 4.1) on a sigma grid from 0.
 
@@ -544,7 +675,8 @@ def sigma_functions(ds: xr.Dataset, rho_m_A, rho_tab, fill_density, n: int = 81)
 
 def parametrise(ds: xr.Dataset, *, alpha: float = 0.03, where: str = "data set",
                 density: str = "hydrostatic", friction: str = "janssen",
-                name: str | None = None) -> xr.Dataset:
+                cap_points: str = "loading", wall_friction: float | None = None,
+                friction_correction: bool = True, name: str | None = None) -> xr.Dataset:
     """Data set (DESIGN.md 4.2) -> card (4.1) with route ``measured`` (Eq 1-8, 13-18).
 
     ``density``: which tablet density keys the table (``hydrostatic``, the default;
@@ -552,6 +684,9 @@ def parametrise(ds: xr.Dataset, *, alpha: float = 0.03, where: str = "data set",
     ``wall_friction`` (``janssen``: K measured at the sensor, needs a single-ended press;
     ``paper``: K from beta, Eq 8); when the Janssen estimate is unavailable
     (double-ended data) the paper's is used and ``wall_friction_estimator`` says so.
+    ``cap_points``: ``tablets`` is the paper (the cap at each tablet's point A, section
+    3.4 below the lowest); ``loading`` (the default) adds pb at points of the mean
+    loading curve between and below the tablets (:mod:`screening.loading_curve`).
     The per-tablet report (:func:`parametrise_report`) is attached as the JSON
     attribute ``report``; both friction estimates as ``wall_friction_janssen`` and
     ``wall_friction_paper``.
@@ -559,7 +694,14 @@ def parametrise(ds: xr.Dataset, *, alpha: float = 0.03, where: str = "data set",
     if friction not in FRICTION_ESTIMATORS:
         raise UserError(f"{where}: friction = {friction!r}, expected one of "
                         f"{FRICTION_ESTIMATORS}")
-    rep = parametrise_report(ds, alpha=alpha, where=where, density=density)
+    if cap_points not in CAP_POINTS:
+        raise UserError(f"{where}: cap_points = {cap_points!r}, expected one of {CAP_POINTS}")
+    if wall_friction is not None and not (math.isfinite(wall_friction)
+                                          and 0 <= wall_friction < 5):
+        raise UserError(f"{where}: wall_friction = {wall_friction!r}, expected 0 <= mu < 5")
+    rep = parametrise_report(ds, alpha=alpha, where=where, density=density,
+                             friction=friction, wall_friction=wall_friction,
+                             friction_correction=friction_correction)
     rho = rep["rho"].values
     order = np.argsort(rho)
     if (np.diff(rho[order]) <= 0).any():
@@ -578,12 +720,16 @@ def parametrise(ds: xr.Dataset, *, alpha: float = 0.03, where: str = "data set",
             raise UserError(f"{where}: tablet {i}: {k} is not finite (check its unloading and "
                             "crushing data)")
     table, info = build_table(rho[order], vals, fill, alpha)
+    n_loading = 0
+    if cap_points == "loading":
+        fric = _friction_geometry(ds, rep)
+        table, info, n_loading = _with_loading_points(ds, table, rho[order], vals,
+                                                      rep["rho_m_A"].values[order], fill,
+                                                      alpha, info, fric)
     mu = {e: float(np.nanmean(rep[f"mu_{e}"].values)) if np.isfinite(
         rep[f"mu_{e}"].values).any() else float("nan") for e in FRICTION_ESTIMATORS}
-    used = friction if math.isfinite(mu[friction]) else "paper"
-    wall = mu[used] if math.isfinite(mu[used]) else 0.0
-    if not 0 <= wall < 5:
-        wall = float(np.clip(wall, 0.0, 4.99))
+    used = rep.attrs["wall_friction_estimator"]
+    wall = float(rep.attrs["wall_friction"])
     sigma, rho_m_load, rho_out, _ = sigma_functions(ds, rep["rho_m_A"].values, rho, fill)
     comp = ds.attrs.get("composition", "{}")
     comp = json.loads(comp) if isinstance(comp, str) else dict(comp)
@@ -599,6 +745,9 @@ def parametrise(ds: xr.Dataset, *, alpha: float = 0.03, where: str = "data set",
         skipped_compactions=rep.attrs["skipped_compactions"],
         fill_density_from=fill_how,
         tablet_rho=json.dumps(rho[order].tolist()),
+        cap_points=cap_points,
+        friction_correction=int(rep.attrs["friction_correction"]),
+        n_loading_points=n_loading,
         pb_high_fit=json.dumps(info["pb_high_fit"]),
         report=json.dumps({k: [None if not np.isfinite(x) else float(x) for x in
                                rep[k].values.astype(float)] for k in rep.data_vars}),

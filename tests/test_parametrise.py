@@ -105,7 +105,7 @@ TOL = {"E": 0.01, "nu": 0.01, "pb": 0.01, "d": 0.005, "beta": 0.005, "R": 0.05}
 def test_round_trip_per_tablet(case):
     """Parametrising the 0-D compaction of a known card gives that card back."""
     name, table, ds, rho_A = case
-    rep = parametrise_report(ds)
+    rep = parametrise_report(ds, wall_friction=0.0)  # the 0-D die has no friction
     truth = table.at(rho_A)
     assert np.abs(rep.rho.values / rho_A - 1).max() < 1e-6
     errors = {k: np.abs(rep[k].values / truth[k] - 1) for k in TOL}
@@ -120,7 +120,7 @@ def test_round_trip_per_tablet(case):
 def test_round_trip_card(case):
     """The card at the tablet densities equals the truth there."""
     _, table, ds, _ = case
-    card = parametrise(ds)
+    card = parametrise(ds, wall_friction=0.0)
     validate_card(card)
     rho = np.array(json.loads(card.attrs["tablet_rho"]))
     truth = table.at(rho)
@@ -135,7 +135,7 @@ def test_density_estimates(case):
     """Eq 18 as printed over-estimates the plastic density on the cap; the hydrostatic
     form and the out-of-die density are exact in the 0-D model."""
     _, _, ds, rho_A = case
-    rep = parametrise_report(ds)
+    rep = parametrise_report(ds, wall_friction=0.0)
     eq18 = rep.rho_eq18.values / rho_A - 1
     assert np.abs(rep.rho_hydrostatic.values / rho_A - 1).max() < 1e-6
     assert np.abs(rep.rho_out.values / rho_A - 1).max() < 1e-6
@@ -145,7 +145,7 @@ def test_density_estimates(case):
 def test_printed_p_a_is_off_the_cap(case):
     """The p_a printed after Eq 16 misses the cap for alpha > 0; the derived one is on it."""
     _, _, ds, _ = case
-    rep = parametrise_report(ds)
+    rep = parametrise_report(ds, wall_friction=0.0)
     assert np.abs(rep.cap_residual.values).max() < 1e-10
     assert np.abs(rep.cap_residual_printed.values).min() > 1e-3
     # with alpha = 0 both formulas agree
@@ -164,6 +164,84 @@ def test_crushing_inverse_and_shear_line():
     t = np.tan(np.radians(beta))
     assert np.isclose(13**0.5 * sr, d + 2 * sr / 3 * t)  # diametral on the shear line
     assert np.isclose(sz, d + sz / 3 * t)  # axial on the shear line
+
+
+def test_loading_curve_points_follow_the_card_between_tablets(case):
+    """Every loading sample is plastic loading like point A: pb from the mean loading
+    curve between the tablets equals the truth there (0-D data, no friction), where the
+    paper's linear interpolation between tablets is off; below the lowest tablet (where
+    R, d and beta are extrapolated, so pb need not be the truth's) the card's own 0-D
+    loading curve follows the data."""
+    from screening.formulation import card_table
+    from screening.metrics import l1
+    from solver.point import compact
+
+    _, table, ds, _ = case
+    card = parametrise(ds, wall_friction=0.0)
+    paper = parametrise(ds, wall_friction=0.0, cap_points="tablets")
+    tab = np.array(json.loads(card.attrs["tablet_rho"]))
+    extra = np.setdiff1d(card.rho.values, paper.rho.values)
+    extra = extra[(extra > tab[0]) & (extra < tab[-1])]
+    assert card.attrs["n_loading_points"] > 2 * (tab.size - 1)
+    assert extra.size == 2 * (tab.size - 1)
+    err = np.abs(card.pb.sel(rho=extra).values / table.at(extra)["pb"] - 1)
+    err_paper = np.abs(np.interp(extra, paper.rho.values, paper.pb.values)
+                       / table.at(extra)["pb"] - 1)
+    c = ds.isel(tablet=0, replicate=0)
+    a = int(np.nanargmax(c.sigma_top.values))
+    curve = {}
+    for k, cd in (("loading", card), ("tablets", paper)):
+        r = compact(card_table(cd), cd.attrs["fill_density"], to_density=float(c.rho_m[a]),
+                    fill_height=10e-3, die_diameter=D_DIE)
+        load = r.stage.values == 0
+        curve[k] = l1(r.rho_m.values[load], r.sigma_top.values[load],
+                      c.rho_m.values[: a + 1], c.sigma_top.values[: a + 1])
+    print(f"pb between tablets: loading points {100 * err.max():.3f} %, tablets only "
+          f"{100 * err_paper.max():.3f} %; lowest tablet's loading L1 "
+          f"{100 * curve['loading']:.3f} % against {100 * curve['tablets']:.3f} %")
+    assert err.max() < 0.01
+    assert err_paper.max() > 2 * err.max()
+    assert curve["loading"] < 0.005 and curve["loading"] < 0.5 * curve["tablets"]
+
+
+def test_janssen_mean_stress_inverts_the_sensor():
+    """A sensor reading made from K, mu by Janssen gives K back; the mean stress is the
+    average of sigma_p exp(-4 mu K z / D) over the friction length; mu = 0 is the
+    identity."""
+    from screening.parametrise import janssen_mean_stress
+
+    K, mu, H, D, sp = 0.45, 0.25, 4e-3, D_DIE, 120e6
+    for length, zs in ((H / 2, H / 2), (H, 0.6 * H)):
+        sr = K * sp * np.exp(-4 * mu * K * zs / D)
+        sz, srm, Kg = janssen_mean_stress(sp, sr, length, zs, D, mu)
+        z = np.linspace(0, length, 20001)
+        mean = np.trapezoid(sp * np.exp(-4 * mu * K * z / D), z) / length
+        assert Kg == pytest.approx(K, rel=1e-10)
+        assert sz == pytest.approx(mean, rel=1e-8) and srm == pytest.approx(K * mean)
+    sz, srm, _ = janssen_mean_stress(sp, 50e6, H / 2, H / 2, D, 0.0)
+    assert sz == sp and srm == pytest.approx(50e6)
+    # a sample at no punch stress stays finite
+    out = janssen_mean_stress(np.array([0.0, 1e3]), np.array([1e5, 1e6]), H, H, D, 0.3)
+    assert all(np.isfinite(o).all() for o in out)
+
+
+def test_friction_correction_gives_back_the_punch_curve():
+    """Double-ended FEM data with mu = 0.2, parametrised with that friction: simulating
+    the card with it gives back the punch-stress curve; without the correction the
+    card carries the friction and the simulation counts it twice."""
+    from screening.validation import validate
+
+    table = with_alpha(mcc_ph102_table())
+    ds, _ = dataset(table, 0.30, [0.6, 0.7, 0.8, 0.9], true_density=MCC_TRUE_DENSITY,
+                    model="fem", friction=0.2, replicates=2, mesh=(8, 8))
+    ds["out_diameter"][:] = D_DIE
+    l1 = {}
+    for corr in (True, False):
+        card = parametrise(ds, wall_friction=0.2, friction_correction=corr)
+        l1[corr] = float(validate(card, ds, mesh=(8, 8)).L1_mean.mean())
+    print(f"L1 with the friction correction {l1[True]:.2f} %, without {l1[False]:.2f} %")
+    assert l1[True] < 0.6 * l1[False]
+    assert l1[True] < 1.5
 
 
 def test_extrapolations_bounded_and_monotone(case):

@@ -40,9 +40,14 @@ Demixing (Eq 24-29)
     extrapolated data are replaced at the low end by a quadratic from 0.1 GPa and
     1.0 MPa at ``rho_2(0)``; p_b is extended to full density by
     ``c1 exp(-c2 (c3 - rho)) + c4`` fitted to the highest 0.05 of supported density;
-    d, R and p_b are made non-decreasing. A non-physical result (E <= 0, nu outside
-    [0, 0.5), a negative volume, inputs not on one line, too short a lever) is a
-    :class:`~screening.errors.UserError` naming the cause.
+    d, R and p_b are made non-decreasing; the demixed rows are thinned to at least
+    ``MIN_DRHO`` apart in density (:func:`_thin`: the inputs' scatter otherwise makes the
+    parameters' density slopes spike and the FEM's return mapping fail). A non-physical
+    result (E <= 0; within the densities the inputs support, any finding of
+    :func:`physical_problems`: E or p_b falling with density, nu outside [0, 0.45),
+    beta outside (0, 90), p_a <= 0; a negative volume, inputs not on one line, too short
+    a lever) is a :class:`~screening.errors.UserError` naming the cause. The card records
+    ``supported_rho`` (that density range) and ``problems``.
 """
 
 from __future__ import annotations
@@ -61,6 +66,10 @@ from .formulation import composition_of, make_card, validate_card
 HARMONIC = {"E"}
 GEOMETRIC_DEMIX = {"d"}
 N_SIGMA = 161
+# the demixed table's rows are at least this far apart in relative density: demixing
+# each stress level on its own passes the inputs' scatter into rho_2(sigma), which then
+# stalls and jumps; rows a few 1e-4 apart turn that into spikes of d(xi)/d(rho) (see _thin)
+MIN_DRHO = 0.002
 
 
 # ----------------------------------------------------------------------------------
@@ -304,6 +313,30 @@ def _lstsq(A, B, what):
     return x.reshape((2,) + B.shape[1:])
 
 
+def _thin(rho, step):
+    """Rows of an increasing density grid at least ``step`` apart (the first kept).
+
+    Demixing solves each stress level on its own, so the scatter of the inputs (their
+    parametrisation error, amplified by about ``1 / (1 - y_1)``) makes the demixed density
+    ``rho_2(sigma)`` stall (where it is held non-decreasing) and jump. Tabulated on every
+    stress node, the parameters then change by a finite amount over a few 1e-4 of density:
+    the bulk modulus ``K(rho)`` rises so steeply that plastic compaction at fixed total
+    strain raises the pressure (``d ln K / d ln rho > K / p``, sigma = D(rho) eps_el), the
+    cap return has no solution and the FEM stops with "material point failed" (measured on
+    the demixed starch cards: ``d ln K / d ln rho`` about 30 over 3e-4 of density at
+    p = 143 MPa, K = 0.90 GPa). Rows ``step`` apart bound those slopes by the parameters'
+    real trend; on consistent inputs (``demix(mix(pure))``) the values at the kept rows
+    are exact and linear interpolation between them costs under 1 %."""
+    keep = np.zeros(rho.size, bool)
+    last = -np.inf
+    for i, r in enumerate(rho):
+        if r - last >= step:
+            keep[i] = True
+            last = r
+    return keep
+
+
+
 def _quadratic_start(rho, v, start_value, supported):
     """Replace unsupported low-density values by a quadratic from ``start_value`` at
     rho[0] to the first supported value, with zero slope at the start."""
@@ -341,6 +374,85 @@ def _pb_high(rho, pb, supported, rho_eval):
     return out
 
 
+E_DROP = 0.10   # a demixed E may fall at most this fraction below its running maximum
+NU_MAX = 0.45   # above this the compact is nearly incompressible (porous compacts: < 0.35)
+PB_DROP = 0.10  # the same for p_b, before it is made non-decreasing
+
+
+def physical_problems(rho, params) -> list[str]:
+    """Why a parameter set is not a physical dDPC material, on densities ``rho`` (1).
+
+    ``params`` maps the names of :data:`solver.dpc.PARAMETERS` to arrays on ``rho``
+    (E, d, pb in Pa, beta in degrees). Checked, each naming the density where it fails:
+
+    * E > 0 (Eq 20 inverted, Eq 29) and not falling with density by more than
+      :data:`E_DROP` of its running maximum: a compact stiffens as it densifies, and a
+      falling E is the harmonic rule's extrapolation amplifying the inputs' scatter;
+    * 0 <= nu < :data:`NU_MAX` (porous compacts have nu well below 0.5; near 0.5 the
+      elastic response is nearly incompressible);
+    * 0 < beta < 90 degrees, R > 0, p_b > 0 and p_b not falling by more than
+      :data:`PB_DROP` (the cap must harden as the powder densifies);
+    * p_a > 0 (Eq 11: p_b > R d, the cap starts at a compressive pressure).
+
+    Returns an empty list for a physical set.
+    """
+    rho = np.asarray(rho, float)
+    v = {k: np.asarray(params[k], float) for k in PARAMETERS}
+    out = []
+
+    def at(mask):
+        return float(rho[int(np.argmax(mask))])
+
+    E = v["E"]
+    if not (np.isfinite(E) & (E > 0)).all():
+        out.append(f"E <= 0 at rho = {at(~(E > 0)):.3f}")
+    else:
+        run = np.maximum.accumulate(E)
+        drop = 1 - E / run
+        if drop.max() > E_DROP:
+            j = int(np.argmax(drop))
+            i = int(np.argmax(E[: j + 1]))
+            out.append(f"E falls by {100 * drop[j]:.0f} % with density, from "
+                       f"{E[i] / 1e9:.3g} GPa at rho = {rho[i]:.3f} to {E[j] / 1e9:.3g} GPa "
+                       f"at rho = {rho[j]:.3f}")
+    nu = v["nu"]
+    bad = ~((nu >= 0) & (nu < NU_MAX))
+    if bad.any():
+        out.append(f"nu = {nu[bad][0]:.3g} at rho = {at(bad):.3f} is outside [0, {NU_MAX})")
+    b = v["beta"]
+    bad = ~((b > 0) & (b < 90))
+    if bad.any():
+        out.append(f"beta = {b[bad][0]:.3g} degrees at rho = {at(bad):.3f} is outside (0, 90)")
+    for k in ("R", "pb"):
+        bad = ~(v[k] > 0)
+        if bad.any():
+            out.append(f"{k} = {v[k][bad][0]:.3g} at rho = {at(bad):.3f} is not positive")
+    pb = v["pb"]
+    if (pb > 0).all():
+        drop = 1 - pb / np.maximum.accumulate(pb)
+        if drop.max() > PB_DROP:
+            out.append(f"p_b falls by {100 * drop.max():.0f} % with density (at rho = "
+                       f"{rho[int(np.argmax(drop))]:.3f}): the cap softens as it densifies")
+    if (v["R"] > 0).all() and (b > 0).all() and (b < 90).all():
+        pa = (pb - v["R"] * v["d"]) / (1 + v["R"] * np.tan(np.radians(b)))   # Eq 11
+        bad = ~(pa > 0)
+        if bad.any():
+            out.append(f"p_a = {pa[bad][0] / 1e6:.3g} MPa at rho = {at(bad):.3f} (Eq 11: "
+                       f"p_b <= R d)")
+    return out
+
+
+def check_card(card: xr.Dataset, rho_range=None) -> list[str]:
+    """:func:`physical_problems` of a card's table rows within ``rho_range`` (default: a
+    demixed card's ``supported_rho`` attribute, else the whole table)."""
+    if rho_range is None and "supported_rho" in card.attrs:
+        rho_range = json.loads(card.attrs["supported_rho"])
+    rho = card["rho"].values
+    sel = np.ones(rho.size, bool) if rho_range is None else (
+        (rho >= rho_range[0] - 1e-9) & (rho <= rho_range[1] + 1e-9))
+    return physical_problems(rho[sel], {k: card[k].values[sel] for k in PARAMETERS})
+
+
 def demix(target: dict[str, float], cards, names=None) -> xr.Dataset:
     """Eq 24-29: the card of ``target`` from two or more known formulations on a line
     through it (route ``demixed``)."""
@@ -373,6 +485,7 @@ def demix(target: dict[str, float], cards, names=None) -> xr.Dataset:
     if (V <= 0).any():
         raise UserError("demix: a component's volume comes out negative (Eq 25); the target "
                         "is too far from the data")
+    # B-splines through (0, 0), non-decreasing (section 3.4)
     eps2 = np.maximum.accumulate(-np.log(V[1] / V[1][0]))
     eps1 = np.maximum.accumulate(-np.log(V[0] / V[0][0]))
     v1 = y01[:, None] * np.exp(-eps1)
@@ -389,8 +502,8 @@ def demix(target: dict[str, float], cards, names=None) -> xr.Dataset:
         rho2[i] = x[1] / rt2
     if (rho2 <= 0).any():
         raise UserError("demix: the target's density comes out negative (Eq 23 inverted)")
-    rho2 = np.maximum.accumulate(rho2)
-    rho2 = np.minimum(rho2, 1.0)
+    # a B-spline through (0, rho_2(0)) from the fill density, non-decreasing (section 3.4)
+    rho2 = np.minimum(np.maximum.accumulate(rho2), 1.0)
     supported = np.all([c.supported(s) for c in cs], axis=0)
     params = {}
     for k in PARAMETERS:
@@ -416,6 +529,18 @@ def demix(target: dict[str, float], cards, names=None) -> xr.Dataset:
         params[k] = out
     if not supported.any():
         raise UserError("demix: no stress level is supported by the data of every input")
+    # the card-level sanity check, on the demixed values the data support (before the
+    # clips and corrections below, which would hide the cause)
+    r_sup, *v_sup = _strictly_increasing(rho2[supported], *(params[k][supported]
+                                                            for k in PARAMETERS))
+    problems = physical_problems(r_sup, dict(zip(PARAMETERS, v_sup, strict=True)))
+    if problems:
+        raise UserError(
+            f"demix: the demixed card is not a physical material within the densities the "
+            f"inputs support (rho = {r_sup[0]:.3f} to {r_sup[-1]:.3f}): "
+            + "; ".join(problems)
+            + ". The target lies too far from the known formulations for their scatter; "
+            "use formulations nearer the target or more of them")
     nu = params["nu"][supported]
     if (nu < 0).any() or (nu >= 0.5).any():
         bad = nu[(nu < 0) | (nu >= 0.5)][0]
@@ -451,6 +576,11 @@ def demix(target: dict[str, float], cards, names=None) -> xr.Dataset:
         params["pb"][-tail.size:] = np.maximum(
             _pb_high(grid, params["pb"], ok, tail), params["pb"][-tail.size - 1])
     rho_tab, *vals = _strictly_increasing(grid, *(params[k] for k in PARAMETERS))
+    # thin the demixed rows; the rows from the densest demixed state on (the section 3.4
+    # continuation to full density) are kept as they are
+    body = rho_tab < rho2[-1] - 1e-12
+    keep = np.concatenate([_thin(rho_tab[body], MIN_DRHO), np.ones((~body).sum(), bool)])
+    rho_tab, vals = rho_tab[keep], [v[keep] for v in vals]
     try:
         table = DPCTable(rho=rho_tab, **dict(zip(PARAMETERS, vals, strict=True)))
     except ValueError as exc:
@@ -468,4 +598,6 @@ def demix(target: dict[str, float], cards, names=None) -> xr.Dataset:
     )
     card.attrs["composite_component"] = json.dumps(comp1)
     card.attrs["extrapolated_fraction"] = float(1 - supported.mean())
+    card.attrs["supported_rho"] = json.dumps([float(r_sup[0]), float(r_sup[-1])])
+    card.attrs["problems"] = json.dumps(problems)
     return card

@@ -177,3 +177,44 @@ def test_bad_weights_are_refused():
         mix([MCC, DCPD], [0.5, 0.6])
     with pytest.raises(UserError, match="non-negative"):
         mix([MCC, DCPD], [-0.5, 1.5])
+
+
+def test_physical_problems_name_the_cause():
+    from screening.mixing import physical_problems
+
+    rho = np.linspace(0.5, 0.8, 7)
+    good = dict(E=np.linspace(1e9, 5e9, 7), nu=np.full(7, 0.25), d=np.linspace(1e6, 4e6, 7),
+                beta=np.full(7, 60.0), R=np.full(7, 0.6), pb=np.linspace(20e6, 200e6, 7),
+                alpha=np.full(7, 0.03))
+    assert physical_problems(rho, good) == []
+    cases = {"E falls": dict(E=np.array([1, 2, 3, 2.5, 3, 4, 5]) * 1e9),
+             "E <= 0": dict(E=np.array([1, 2, -3, 2.5, 3, 4, 5]) * 1e9),
+             "nu = 0.47": dict(nu=np.array([0.25, 0.3, 0.47, 0.3, 0.3, 0.3, 0.3])),
+             "p_b falls": dict(pb=np.array([20, 40, 60, 30, 80, 100, 200]) * 1e6),
+             "p_a": dict(d=np.full(7, 60e6))}
+    for cause, change in cases.items():
+        got = physical_problems(rho, {**good, **change})
+        assert any(cause in g for g in got), (cause, got)
+
+
+def test_a_good_demixed_card_passes_the_check_and_says_where_it_is_supported():
+    from screening.mixing import MIN_DRHO, check_card
+
+    knowns = [mix([STA, DCPD], [w, 1 - w]) for w in (0.5, 0.75)]
+    d = demix({"DCPD": 1.0}, knowns)
+    assert check_card(d) == [] and json.loads(d.attrs["problems"]) == []
+    lo, hi = json.loads(d.attrs["supported_rho"])
+    assert d.attrs["fill_density"] - 1e-9 <= lo < hi <= 1
+    # the demixed rows are thinned, so that scatter cannot make d(xi)/d(rho) spike
+    body = d.rho.values[d.rho.values < float(d.rho_out.values[-1]) - 1e-12]
+    assert np.diff(body).min() >= MIN_DRHO - 1e-12
+
+
+def test_a_demixed_modulus_that_falls_with_density_is_refused():
+    """The paper's failing case in our data (pure DCPD from MCC-starch 50/50 and
+    33/33/33): E stays positive but falls with density inside the inputs' range."""
+    a = mix([STA, DCPD], [0.75, 0.25])
+    b = mix([STA, DCPD], [0.5, 0.5])
+    b["E"] = b["E"] * np.linspace(1.0, 0.8, b.sizes["rho"])  # softening measurement error
+    with pytest.raises(UserError, match="E falls by"):
+        demix({"DCPD": 1.0}, [a, b])

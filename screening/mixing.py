@@ -336,7 +336,6 @@ def _thin(rho, step):
     return keep
 
 
-
 def _quadratic_start(rho, v, start_value, supported):
     """Replace unsupported low-density values by a quadratic from ``start_value`` at
     rho[0] to the first supported value, with zero slope at the start."""

@@ -218,3 +218,19 @@ def test_a_demixed_modulus_that_falls_with_density_is_refused():
     b["E"] = b["E"] * np.linspace(1.0, 0.8, b.sizes["rho"])  # softening measurement error
     with pytest.raises(UserError, match="E falls by"):
         demix({"DCPD": 1.0}, [a, b])
+
+
+def test_the_papers_failing_case_on_the_benchmark_library_is_refused():
+    """Pure DCPD demixed from the virtual press's MCC-STA 50/50 and 33/33/33 data sets
+    (the case the paper reports as failing) is refused with the cause, not returned."""
+    from pathlib import Path
+
+    from screening.experiment import read_dataset
+    from screening.parametrise import parametrise
+
+    lib = Path(__file__).resolve().parent.parent / "campaigns" / "library" / "benchmark"
+    cards = [parametrise(read_dataset(lib / f"{n}.nc"), where=n)
+             for n in ("MCC50-STA50", "MCC33-DCPD33-STA33")]
+    with pytest.raises(UserError, match="not a physical material") as exc:
+        demix({"DCPD": 1.0}, cards)
+    print(exc.value)

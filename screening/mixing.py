@@ -376,6 +376,12 @@ def _pb_high(rho, pb, supported, rho_eval):
 E_DROP = 0.10   # a demixed E may fall at most this fraction below its running maximum
 NU_MAX = 0.45   # above this the compact is nearly incompressible (porous compacts: < 0.35)
 PB_DROP = 0.10  # the same for p_b, before it is made non-decreasing
+# p_b must keep hardening: d ln(p_b) / d rho over any HARDENING_WINDOW of density at least
+# MIN_HARDENING. The 12 self-parametrised benchmark cards have 4.4-8.7 and the demixed
+# cards the FEM compacts 4.1-6.6; the two it cannot (DCPD from MCC-STA 50/50 + 33/33/33,
+# STA from two ternaries) 0.33 and 0.26 (a p_b plateau the FEM stalls on)
+HARDENING_WINDOW = 0.01
+MIN_HARDENING = 1.0
 
 
 def physical_problems(rho, params) -> list[str]:
@@ -390,7 +396,9 @@ def physical_problems(rho, params) -> list[str]:
     * 0 <= nu < :data:`NU_MAX` (porous compacts have nu well below 0.5; near 0.5 the
       elastic response is nearly incompressible);
     * 0 < beta < 90 degrees, R > 0, p_b > 0 and p_b not falling by more than
-      :data:`PB_DROP` (the cap must harden as the powder densifies);
+      :data:`PB_DROP` (the cap must harden as the powder densifies), and rising by at
+      least ``d ln(p_b) / d rho >=`` :data:`MIN_HARDENING` over every
+      :data:`HARDENING_WINDOW` of density (no plateau);
     * p_a > 0 (Eq 11: p_b > R d, the cap starts at a compressive pressure).
 
     Returns an empty list for a physical set.
@@ -432,6 +440,17 @@ def physical_problems(rho, params) -> list[str]:
         if drop.max() > PB_DROP:
             out.append(f"p_b falls by {100 * drop.max():.0f} % with density (at rho = "
                        f"{rho[int(np.argmax(drop))]:.3f}): the cap softens as it densifies")
+        elif rho[-1] - rho[0] > HARDENING_WINDOW:
+            x = np.arange(rho[0], rho[-1] - HARDENING_WINDOW + 1e-12, HARDENING_WINDOW / 4)
+            lp = np.log(np.maximum.accumulate(pb))
+            slope = (np.interp(x + HARDENING_WINDOW, rho, lp) - np.interp(x, rho, lp)) \
+                / HARDENING_WINDOW
+            i = int(np.argmin(slope))
+            if slope[i] < MIN_HARDENING:
+                out.append(f"p_b stops hardening: d ln(p_b) / d rho = {slope[i]:.2g} between "
+                           f"rho = {x[i]:.3f} and {x[i] + HARDENING_WINDOW:.3f} (a plateau of "
+                           f"the compaction curve, which the FEM cannot follow; measured "
+                           f"cards have 4 or more)")
     if (v["R"] > 0).all() and (b > 0).all() and (b < 90).all():
         pa = (pb - v["R"] * v["d"]) / (1 + v["R"] * np.tan(np.radians(b)))   # Eq 11
         bad = ~(pa > 0)

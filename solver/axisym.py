@@ -272,6 +272,7 @@ def apply_constraints(indptr, indices, data, fixed):
 
 
 DENSE_LIMIT = 300  # below this many DOFs a dense solve beats SuperLU's overhead
+NEWTON_TOL = 1e-8  # residual / reaction force for a converged increment
 
 
 @njit(cache=True, nogil=True)
@@ -495,7 +496,7 @@ class Solver:
             norm = np.abs(res).max()
             scale = np.abs(fint[m.fixed]).max() + 1e-30
             self.newton_iterations += 1
-            if norm <= 1e-8 * scale:
+            if norm <= NEWTON_TOL * scale:
                 return State(s0.U + dU, ee, rho, sig, fint, force, normal), it + 1
             if direction is not None and norm > norm_old and alpha > 1 / 16:
                 alpha *= 0.5
@@ -896,8 +897,15 @@ def _cut_to_stress(solver, step, goal, sigma_top, new, info, tol, accept):
     return None, "secant on the last increment did not converge", step
 
 
+UNLOAD_OVERSHOOT = 0.01  # end of unloading: punch tension kept when the cut to 0 fails
+
+
 def _unload(solver, rec, tables, card, model, area, n_unload, max_wall_time, sigma_top):
-    """Raise the upper punch until its force is zero; returns the status string."""
+    """Raise the upper punch until its force is zero; returns the status string.
+
+    The last increment is cut back to zero punch stress (:func:`_cut_to_stress`); when no
+    shorter increment converges, the whole one is kept if its punch tension is below
+    ``UNLOAD_OVERSHOOT`` of the peak stress."""
     t0 = _time.perf_counter()
     peak = sigma_top(solver.state)
     if peak <= 0:
@@ -922,10 +930,14 @@ def _unload(solver, rec, tables, card, model, area, n_unload, max_wall_time, sig
         s = sigma_top(new)
         if s <= 1e-9 * peak:
             if s < -1e-6 * peak:
-                new, info, du = _cut_to_stress(solver, du, 0.0, sigma_top, new, info,
-                                               1e-6 * peak, 1e-4 * peak)
-                if new is None:
-                    return f"unloading stopped: {info}"
+                cut, why, du_cut = _cut_to_stress(solver, du, 0.0, sigma_top, new, info,
+                                                  1e-6 * peak, 1e-4 * peak)
+                if cut is not None:
+                    new, info, du = cut, why, du_cut
+                elif s < -UNLOAD_OVERSHOOT * peak:
+                    return f"unloading stopped: {why}"
+                # else: shorter increments fail where the whole one converged (a point
+                # reaching the shear apex as the punch lets go); keep its small tension
             solver.accept(new, du)
             rec.record(new, STAGE_UNLOAD)
             return "ok"

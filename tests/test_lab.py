@@ -277,3 +277,20 @@ def test_janssen_recovers_the_virtual_press_friction_single_ended():
     card = parametrise(ds, friction="janssen")
     assert card.attrs["wall_friction_estimator"] == "janssen"
     assert abs(card.attrs["wall_friction"] / ds.attrs["wall_friction"] - 1) < 0.10
+
+
+def test_pilot_of_a_soft_hard_blend_unloads():
+    """MCC-DCPD 50/50 (as `tabletscreen lab-library` runs it, in a fresh process): on the
+    pilot's last unloading increment the shorter increments fail (a point at the shear
+    apex) while the whole one converges with a punch tension of 0.2 % of the peak; that
+    increment is kept instead of stopping the virtual press. (In a process that has run a
+    0-D compaction first, the same pilot takes other increments and still stops near zero
+    stress: left open, see the issue note.)"""
+    import subprocess
+    import sys
+
+    code = ("from screening import lab; t, i = lab.plan_targets(lab.blend("
+            "{'MCC': 0.5, 'DCPD': 0.5}), 6); print(list(t), i['pilot_recovery'])")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]

@@ -221,8 +221,10 @@ def test_a_demixed_modulus_that_falls_with_density_is_refused():
 
 
 def test_the_papers_failing_case_on_the_benchmark_library_is_refused():
-    """Pure DCPD demixed from the virtual press's MCC-STA 50/50 and 33/33/33 data sets
-    (the case the paper reports as failing) is refused with the cause, not returned."""
+    """Pure DCPD demixed from the virtual press's MCC-STA 50/50 and 33/33/33 data sets (the
+    case the paper reports as failing) is refused by demix with its cause, not returned
+    (here: a p_b plateau the FEM stalls on; on a library with 3 % hardness scatter it was
+    a demixed E falling 21 % with density)."""
     from pathlib import Path
 
     from screening.experiment import read_dataset
@@ -234,3 +236,22 @@ def test_the_papers_failing_case_on_the_benchmark_library_is_refused():
     with pytest.raises(UserError, match="not a physical material") as exc:
         demix({"DCPD": 1.0}, cards)
     print(exc.value)
+
+
+def test_a_yield_stress_plateau_is_a_physical_problem():
+    """A p_b that stops rising over 0.01 of density (a plateau the FEM stalls on) is
+    flagged; the bundled cards harden everywhere."""
+    from screening.mixing import check_card, physical_problems
+
+    rho = np.linspace(0.5, 0.7, 41)
+    pb = 50e6 * np.exp(8 * (rho - 0.5))
+    flat = pb.copy()
+    flat[(rho > 0.6) & (rho <= 0.62)] = pb[rho > 0.6][0]
+    flat[rho > 0.62] *= pb[rho > 0.6][0] / flat[rho > 0.62][0]
+    base = dict(E=np.full(41, 2e9), nu=np.full(41, 0.25), d=np.full(41, 1e6),
+                beta=np.full(41, 60.0), R=np.full(41, 0.5), alpha=np.full(41, 0.03))
+    assert physical_problems(rho, {**base, "pb": pb}) == []
+    problems = physical_problems(rho, {**base, "pb": flat})
+    assert len(problems) == 1 and "stops hardening" in problems[0], problems
+    tab = json.loads(MCC.attrs["tablet_rho"]) if "tablet_rho" in MCC.attrs else None
+    assert check_card(MCC, tab and [tab[0], tab[-1]]) == []

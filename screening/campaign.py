@@ -51,8 +51,10 @@ from __future__ import annotations
 import glob
 import hashlib
 import json
+import threading
 import time
 import tomllib
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Literal
@@ -530,6 +532,35 @@ def execute_task(task: dict, cards: dict):
     return task_dataset(task, card, res, "ok", time.perf_counter() - t0)
 
 
+def run_task(task: dict, cards: dict, run_dir: str | None = None, token: str | None = None):
+    """The Dask task: :func:`execute_task`, and the task file written where it ran.
+
+    When this worker sees the run directory holding ``token`` (see
+    :meth:`~screening.store.RunStore.claim`) it writes ``tasks/<id>.nc`` itself,
+    atomically, and returns a small dict (``stored``, ``status``, ``task_wall_time_s``,
+    ``write_s``, and the worker and wall-clock ``start`` / ``end`` of the task); otherwise
+    (a worker on another file system, or a run that has ended) it returns the task
+    Dataset, and the driver writes it."""
+    import os
+    import socket
+
+    from .store import RunStore
+
+    start = time.time()
+    ds = execute_task(task, cards)
+    if run_dir is None:
+        return ds
+    store = RunStore(run_dir)
+    if not store.holds(token):
+        return ds
+    w0 = time.perf_counter()
+    store.write_task(task, ds)
+    return {"stored": True, "task_id": task["id"], "status": ds.attrs["status"],
+            "task_wall_time_s": float(ds.attrs["task_wall_time_s"]),
+            "write_s": time.perf_counter() - w0, "worker": f"{socket.gethostname()}:"
+            f"{os.getpid()}", "start": start, "end": time.time()}
+
+
 # ----------------------------------------------------------------------------------
 # running
 # ----------------------------------------------------------------------------------
@@ -544,18 +575,39 @@ class RunSummary:
     failed: int
     unreachable: int
     wall_s: float
-    task_seconds: float
+    task_seconds: float           # sum of the simulation tasks' own wall times
     workers: int
+    write_seconds: float = 0.0    # writing the task files (on the workers or the driver)
+    spans: list = field(default_factory=list)   # (worker, start, end) of worker-written tasks
 
     @property
     def exit_code(self) -> int:
         return 3 if (self.failed or self.unreachable) else 0
 
 
+def _close_in_background(stack: ExitStack) -> threading.Thread:
+    """Close ``stack`` (the client and its cluster) in a thread; ``.error`` holds what it
+    raised."""
+    def close():
+        try:
+            stack.close()
+        except BaseException as exc:  # noqa: BLE001 - re-raised by the caller after join
+            th.error = exc
+
+    th = threading.Thread(target=close, name="tabletscreen-close-cluster")
+    th.error = None
+    th.start()
+    return th
+
+
 def run_campaign(c: Campaign, run_dir=None, *, resume=False, workers=None, scheduler=None,
                  scheduler_file=None, progress=None, on_start=None) -> RunSummary:
     """Plan, run the unfinished tasks on Dask, and collect the cube.
 
+    The library goes to the cluster once (:func:`~screening.dispatch.share`); each task
+    (:func:`run_task`) writes its own file when its worker sees the run directory under
+    this run's token, so the driver only counts results; the driver writes what comes
+    back as a Dataset. The cube is collected while a local cluster shuts down.
     ``progress(n_done, n_total)`` is called in the driver; ``on_start(client, n)`` once the
     client is up (benchmarks and tests use it)."""
     from . import dispatch
@@ -582,17 +634,34 @@ def run_campaign(c: Campaign, run_dir=None, *, resume=False, workers=None, sched
         todo = [t for t in p.tasks if not store.is_done(t["id"])]
         skipped = len(p.tasks) - len(todo)
         failed = 0
-        task_seconds = 0.0
+        task_seconds = write_seconds = 0.0
+        spans = []
         n_workers = 0
         done = [skipped]
+        closing = None
         if progress:
             progress(skipped, len(p.tasks))
         if todo:
-            def on_result(task, ds):
-                nonlocal failed, task_seconds
-                store.write_task(task, ds)
-                task_seconds += float(ds.attrs.get("task_wall_time_s", 0.0))
-                failed += ds.attrs["status"] != "ok"
+            def on_result(task, value):
+                nonlocal failed, task_seconds, write_seconds
+                if isinstance(value, dict) and value.get("stored"):
+                    # written on the worker; a result that claims so without the file
+                    # is a failure (run_tasks reports the exception)
+                    if value.get("task_id") != task["id"] or not store.task_path(
+                            task["id"]).is_file():
+                        raise RuntimeError("the worker reported a task file that is not "
+                                           f"in {store.tasks}")
+                    status, secs = value["status"], float(value["task_wall_time_s"])
+                    write_seconds += float(value["write_s"])
+                    spans.append((value["worker"], value["start"], value["end"]))
+                else:
+                    w0 = time.perf_counter()
+                    store.write_task(task, value)
+                    write_seconds += time.perf_counter() - w0
+                    status = value.attrs["status"]
+                    secs = float(value.attrs.get("task_wall_time_s", 0.0))
+                task_seconds += secs
+                failed += status != "ok"
                 done[0] += 1
                 if progress:
                     progress(done[0], len(p.tasks))
@@ -607,22 +676,39 @@ def run_campaign(c: Campaign, run_dir=None, *, resume=False, workers=None, sched
 
             guard = max(3 * d.budget_s, d.budget_s + 60) * (1 if p.model == "fem"
                                                            else len(p.levels))
-            with dispatch.open_client(workers or d.workers, scheduler, scheduler_file,
-                                      p.model, p.mesh) as client:
+            token = store.claim()
+            run_dir_abs = str(store.root.resolve())
+            cluster = ExitStack()
+            try:
+                client = cluster.enter_context(dispatch.open_client(
+                    workers or d.workers, scheduler, scheduler_file, p.model, p.mesh))
                 n_workers = dispatch.n_threads(client)
                 if on_start:
                     on_start(client, len(todo))
+                # the library goes to the cluster once, not inside every task
+                cards = dispatch.share(client, dict(c.cards), "cards", retries=d.retries)
                 dispatch.run_tasks(
-                    client, todo, execute_task,
-                    lambda t: (t, {n: c.cards[n] for n in t["inputs"]}),
+                    client, todo, run_task, lambda t: (t, cards, run_dir_abs, token),
                     on_result, on_failure, retries=d.retries, window=d.window, guard_s=guard)
-        cube = store.collect()
+            except BaseException:
+                store.release(token)
+                cluster.close()
+                raise
+            store.release(token)     # from here on no worker writes into the run directory
+            closing = _close_in_background(cluster)
+        try:
+            cube = store.collect()   # while a local cluster shuts down (0.5 s of waiting)
+        finally:
+            if closing is not None:
+                closing.join()
+        if closing is not None and closing.error is not None:
+            raise closing.error
         failed = sum(1 for s, st in zip(p.samples, cube["status"].values, strict=True)
                      if s.task is not None and st != "ok")
     return RunSummary(store.root, len(p.tasks), skipped, len(todo), failed,
                       len(p.unreachable), time.perf_counter() - t0, task_seconds,
-                      n_workers)
+                      n_workers, write_seconds, spans)
 
 
 __all__ = ["Campaign", "CampaignSpec", "Plan", "RunSummary", "execute_task", "load_campaign",
-           "plan", "run_campaign"]
+           "plan", "run_campaign", "run_task"]

@@ -8,16 +8,22 @@ numexpr equivalents) before it starts (local cluster) and through :class:`WarmUp
 (other clusters, which also tries threadpoolctl): a multi-threaded BLAS in each of two
 processes on two cores made one standard FEM 40 times slower here (28 s against 0.6 s).
 :class:`WarmUp` also runs one tiny simulation of the campaign's model on each worker as
-it joins, so numba compiles once per worker, not inside a timed task.
+it joins, so numba compiles once per worker, not inside a timed task, and writes and
+reads a tiny netCDF file and imports the task's modules (0.3 s each, once per worker).
 
-:func:`run_tasks` keeps a sliding window of futures (``window``, default twice the
-workers' threads) and takes results with ``as_completed``. Each task has ``retries``
+Periodic machinery a campaign does not use (the workers' statistical profiler, work
+stealing, the 20 ms event-loop tick, ...) is switched off (``QUIET_CONFIG``): on two
+cores the driver, the scheduler and the workers share the CPU. :func:`share` puts a value
+that every task needs (the campaign's library of cards) on the cluster once.
+
+:func:`run_tasks` keeps a sliding window of futures (``window``, default four times
+the workers' threads) and takes results with ``as_completed``. Each task has ``retries``
 Dask retries for exceptions; a worker that dies has its task rescheduled by the
 scheduler (a task that kills ``distributed.scheduler.allowed-failures`` workers ends as
 ``KilledWorker``). Every exception that survives the retries becomes a failed task with
 its reason. Wall-clock budget: the FEM gets ``max_wall_time`` (it stops with a status),
-and the loop cancels any task that has been processing for longer than ``guard_s``,
-restarting its worker so that the stuck thread goes too.
+and the loop cancels any task that has been executing (not merely assigned to a worker)
+for longer than ``guard_s``, restarting its worker so that the stuck thread goes too.
 """
 
 from __future__ import annotations
@@ -26,15 +32,29 @@ import os
 import time
 from contextlib import contextmanager
 
+import numpy as np
 from distributed.diagnostics.plugin import WorkerPlugin
 
 THREAD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
               "NUMEXPR_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}
 
 
-def _warm(model, mesh):
-    import numpy as np
+# Periodic work that a campaign does not need, in the driver (client and, for a local
+# cluster, the scheduler) and in the local workers (the nanny hands its config to the
+# worker process): the workers' statistical profiler (a thread sampling the task's stack
+# every 10 ms), the GIL monitor, the event-loop tick every 20 ms, a system monitor every
+# 0.5 s and work stealing (tasks are queued on the scheduler and the driver keeps a short
+# window, so there is nothing to steal). Measured on a 1-worker coarse-FEM campaign: the
+# driver's CPU in the steady state fell from 0.55 to 0.36 s per 7.5 s; on two cores every
+# CPU-second the driver and the scheduler use is taken from a worker.
+QUIET_CONFIG = {"distributed.admin.system-monitor.gil.enabled": False,
+                "distributed.worker.profile.enabled": False,
+                "distributed.admin.tick.interval": "1s",
+                "distributed.admin.system-monitor.interval": "5s",
+                "distributed.scheduler.work-stealing": False}
 
+
+def _warm(model, mesh):
     from solver.dpc import DPCTable
     from solver.press import Press, Scene, simulate
 
@@ -42,7 +62,29 @@ def _warm(model, mesh):
                  beta=[60, 65], R=[0.5, 1.0], pb=[1e6, 5e8])
     simulate(t, 0.3, Press(friction=0.1), Scene(), to_density=0.5, model=model,
              mesh="coarse" if model == "fem" else None, increments=20, wall_friction=0.1)
+    _warm_netcdf()
+    # what a campaign task imports besides the solver (scipy.optimize alone is 0.35 s)
+    from . import campaign, formulation, mixing, routes  # noqa: F401
     return np.nan
+
+
+def _warm_netcdf():
+    """Write and read a tiny netCDF file: the first one in a process costs 0.3 s (the
+    netCDF4 / HDF5 libraries and xarray's backend discovery), which would otherwise land
+    in the first task of every worker."""
+    import tempfile
+
+    import xarray as xr
+
+    from .store import local_write_lock
+
+    with tempfile.TemporaryDirectory(prefix="tabletscreen-warm-") as d:
+        path = os.path.join(d, "warm.nc")
+        with local_write_lock():
+            xr.Dataset({"x": ("a", np.zeros(2)), "s": ("a", np.array(["a", "b"], object))}
+                       ).to_netcdf(path, engine="netcdf4")
+        with xr.open_dataset(path, engine="netcdf4") as ds:
+            ds.load()
 
 
 
@@ -80,8 +122,8 @@ def open_client(workers=None, scheduler=None, scheduler_file=None, model="column
 
     cluster = None
     with dask.config.set({"distributed.worker.daemon": True,
-                          "distributed.admin.system-monitor.gil.enabled": False,
-                          "distributed.nanny.pre-spawn-environ": dict(THREAD_ENV)}):
+                          "distributed.nanny.pre-spawn-environ": dict(THREAD_ENV),
+                          **QUIET_CONFIG}):
         try:
             if scheduler_file:
                 if not os.path.isfile(scheduler_file):
@@ -110,6 +152,19 @@ def open_client(workers=None, scheduler=None, scheduler_file=None, model="column
                 cluster.close()
 
 
+def _identity(x):
+    return x
+
+
+def share(client, value, name="shared", retries=1):
+    """A future of ``value`` for tasks to take as an argument: sent to the cluster once
+    and moved between workers by Dask, instead of being serialised into every task. It is
+    a task, not ``client.scatter`` data, so when the worker holding it dies the scheduler
+    computes it again from the graph."""
+    return client.submit(_identity, value, key=f"tabletscreen-{name}-{time.time_ns()}",
+                         pure=False, retries=retries)
+
+
 def n_threads(client) -> int:
     return max(1, sum(client.nthreads().values()))
 
@@ -124,7 +179,7 @@ def run_tasks(client, tasks, fn, args_of, on_result, on_failure, *, retries=1, w
     window = window or 4 * n_threads(client)
     ac = as_completed([], with_results=False)
     live: dict = {}              # future key -> (future, task)
-    started: dict = {}           # future key -> time first seen processing
+    started: dict = {}           # future key -> time first seen executing
 
     def submit():
         while pending and len(live) < window:
@@ -180,12 +235,22 @@ def _reason(f) -> str:
 
 
 def _guard(client, live, started, guard_s, on_failure, ac):
+    """Cancel what has been *executing* for longer than ``guard_s``, restart its worker.
+
+    The clock of a task starts when a worker thread runs it (``Client.call_stack``), not
+    when the scheduler assigns it: a worker holds more tasks than threads (the
+    scheduler's worker-saturation), and a task queued behind a stuck one must not be
+    charged for it. A task that stops executing without finishing (its worker was
+    restarted, it was rescheduled) starts a new clock when it runs again."""
     now = time.monotonic()
     try:
-        proc = client.processing()
-    except Exception:  # noqa: BLE001 - the scheduler is busy; look again later
+        stacks = client.call_stack()
+    except Exception:  # noqa: BLE001 - the scheduler or a worker is busy; look again later
         return
-    where = {k: w for w, keys in proc.items() for k in keys}
+    where = {k: w for w, keys in stacks.items() for k in (keys or {})}
+    for k in list(started):
+        if k not in where:
+            started.pop(k)
     for k in list(live):
         if k in where and k not in started:
             started[k] = now

@@ -8,6 +8,7 @@ A run directory holds::
     RUN_DIR/failed/<id>.json  the reason a task failed in the last run (re-run on resume)
     RUN_DIR/cube.nc           the result cube (``collect``)
     RUN_DIR/.lock             a file lock: one run per directory
+    RUN_DIR/.run-token        the running run's token: its workers may write tasks/
 
 A task id is a content hash of the route and its input cards' bytes, the press, the
 scene (model, mesh, increments, budget), the levels and the package version, so an
@@ -215,6 +216,28 @@ def field_grid_coords(grid) -> dict:
 # ----------------------------------------------------------------------------------
 
 
+@contextmanager
+def local_write_lock():
+    """Let xarray guard a netCDF write with a process-local lock.
+
+    When a ``distributed.Client`` is current (the driver's default client, or on a
+    worker inside a task) xarray's netCDF4 writer takes a ``distributed.Lock`` named
+    after the file, a scheduler round trip on every acquire, and it acquires it for every
+    variable: a task file took 0.2-0.5 s in the driver of a running campaign instead of
+    25 ms, and that serial cost capped a campaign at 3-5 tasks/s whatever the number of
+    workers. Nothing here needs a cluster-wide lock: every file goes to its own
+    temporary name and is renamed (:func:`~screening.ncio.write_atomic`), so identical
+    content written twice is harmless. With the synchronous scheduler configured for the
+    write, xarray falls back to its threading lock."""
+    try:
+        import dask
+    except ImportError:  # pragma: no cover - dask comes with distributed
+        yield
+        return
+    with dask.config.set(scheduler="synchronous"):
+        yield
+
+
 class RunStore:
     """The files of one run directory (see the module docstring)."""
 
@@ -240,6 +263,45 @@ class RunStore:
         finally:
             lock.release()
 
+    # -- who may write task files -------------------------------------------------
+    # The workers of a local cluster write their task files themselves (the driver then
+    # receives a few numbers instead of a Dataset, and does no netCDF work). A worker
+    # writes only if it reads, in RUN_DIR/.run-token, the token of the run it works for:
+    # that proves it sees this directory (a remote worker on another file system does
+    # not, and returns its Dataset to the driver instead), and that the run is still the
+    # one holding the lock (a worker left over from a killed run finds a new run's token,
+    # or none, and writes nothing). A task file is a content-addressed atomic replace,
+    # so the rare write racing a token change only replaces a file by an equal one.
+
+    @property
+    def token_path(self) -> Path:
+        return self.root / ".run-token"
+
+    def claim(self) -> str:
+        """Write a new run token (call it holding :meth:`locked`); return it."""
+        import uuid
+
+        token = uuid.uuid4().hex
+        self.root.mkdir(parents=True, exist_ok=True)
+        tmp = self.root / f".run-token.{token}.tmp"
+        tmp.write_text(token)
+        tmp.replace(self.token_path)
+        return token
+
+    def release(self, token: str) -> None:
+        """Remove the run token if it is still ``token``: workers stop writing."""
+        if self.holds(token):
+            self.token_path.unlink(missing_ok=True)
+
+    def holds(self, token: str | None) -> bool:
+        """True when RUN_DIR/.run-token carries ``token``."""
+        if not token:
+            return False
+        try:
+            return self.token_path.read_text() == token
+        except OSError:
+            return False
+
     def task_path(self, task_id: str) -> Path:
         return self.tasks / f"{task_id}.nc"
 
@@ -257,12 +319,38 @@ class RunStore:
             return None
         return ds
 
+    def _read_arrays(self, task_id: str) -> tuple[dict, dict] | None:
+        """(attributes, variables as numpy arrays) of a finished task file, or None as
+        for :meth:`read_task`. netCDF4 directly: 10 ms a file against xarray's 25 ms, and
+        :meth:`collect` (and the resume check) reads every file, serially, in the
+        driver. The task files have no packing, so the raw values are the decoded ones
+        (floats carry NaN as their fill value)."""
+        import netCDF4
+        from xarray.backends.locks import HDF5_LOCK, NETCDFC_LOCK
+
+        path = self.task_path(task_id)
+        if not path.is_file():
+            return None
+        try:
+            # xarray's own locks, in its order: netCDF-C and HDF5 are not thread-safe
+            with NETCDFC_LOCK, HDF5_LOCK, netCDF4.Dataset(path) as nc:
+                attrs = {k: nc.getncattr(k) for k in nc.ncattrs()}
+                if attrs.get("complete") != 1 or attrs.get("task_id") != task_id:
+                    return None
+                nc.set_auto_maskandscale(False)
+                data = {k: np.asarray(v[...]) for k, v in nc.variables.items()}
+        except Exception:  # noqa: BLE001 - any unreadable file is "not finished"
+            return None
+        return attrs, data
+
     def is_done(self, task_id: str) -> bool:
-        return self.read_task(task_id) is not None
+        return self._read_arrays(task_id) is not None
 
     def write_task(self, task: dict, ds: xr.Dataset) -> Path:
-        path = write_atomic(stamp(ds, "tabletscreen campaign task result",
-                                  {"task": task_provenance(task)}), self.task_path(task["id"]))
+        with local_write_lock():
+            path = write_atomic(stamp(ds, "tabletscreen campaign task result",
+                                      {"task": task_provenance(task)}),
+                                self.task_path(task["id"]))
         (self.failed / f"{task['id']}.json").unlink(missing_ok=True)
         return path
 
@@ -308,13 +396,14 @@ class RunStore:
             if s["task"] is None:
                 state, why = "no route", s["reason"]
             else:
-                ds = self.read_task(s["task"])
-                if ds is None:
+                got = self._read_arrays(s["task"])
+                if got is None:
                     state, why = ("failed", fails[s["task"]]) if s["task"] in fails \
                         else ("pending", "")
                 else:
-                    state = "ok" if ds.attrs["status"] == "ok" else "failed"
-                    why = "" if state == "ok" else ds.attrs["status"]
+                    st = str(got[0]["status"])
+                    state = "ok" if st == "ok" else "failed"
+                    why = "" if state == "ok" else st
             counts[state] += 1
             rows.append((s["index"], s["label"], s["route"], state, why))
         return {"counts": counts, "rows": rows}
@@ -327,8 +416,8 @@ class RunStore:
         levels = np.asarray(m["levels"], float)
         n = len(m["samples"])
         fails = self.failures()
-        tasks = [self.read_task(s["task"]) if s["task"] else None for s in m["samples"]]
-        has_fields = any(t is not None and "q" in t for t in tasks)
+        tasks = [self._read_arrays(s["task"]) if s["task"] else None for s in m["samples"]]
+        has_fields = any(t is not None and "q" in t[1] for t in tasks)
         grid = np.linspace(0.0, 1.0, 21)
         L = levels.size
         cv = {k: np.full((n, L, N_CURVE), np.nan) for k in CURVE_VARS}
@@ -350,16 +439,17 @@ class RunStore:
                     "failed: " + fails[s["task"]] if s["task"] in fails else "pending")
                 lstat[i] = status[i]
                 continue
-            status[i] = t.attrs["status"]
+            attrs, t = t
+            status[i] = str(attrs["status"])
             for k in CURVE_VARS:
-                cv[k][i] = t[k].values
-            stage[i] = t["stage"].values
+                cv[k][i] = t[k]
+            stage[i] = t["stage"]
             for k in SUMMARY_VARS:
-                sv[k][i] = t[k].values
-            lstat[i] = t["level_status"].values.astype(object)
+                sv[k][i] = t[k]
+            lstat[i] = t["level_status"].astype(object)
             for k in fv:
                 if k in t:
-                    fv[k][i] = t[k].values
+                    fv[k][i] = t[k]
         comp = np.array([s["point"] for s in m["samples"]], float).reshape(n, len(comps))
         dv = {
             "composition": (("sample", "component"), comp,
@@ -405,7 +495,8 @@ class RunStore:
                 "library": m["library"], "press": m["press"], "scene": m["scene"],
                 "tasks": [s["task"] for s in m["samples"]]}
         cube = stamp(cube, f"tabletscreen campaign result cube: {m['name']}", prov)
-        write_atomic(cube, self.cube_path)
+        with local_write_lock():
+            write_atomic(cube, self.cube_path)
         return cube
 
 

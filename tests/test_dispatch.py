@@ -51,6 +51,10 @@ def test_killed_worker_and_failing_task(tmp_path):
         s, store.failures())
     files = sorted(p.name for p in store.tasks.glob("*.nc"))
     assert len(files) == 10 == len({t for t in files})
+    # the workers wrote the files (the driver got a few numbers per task), and once the
+    # run is over no worker may write into the directory
+    assert len(s.spans) == 10 and not store.token_path.exists()
+    assert not list(store.tasks.glob(".*.tmp"))
     cube = store.collect()
     assert list(cube.status.values) == ["ok"] * 10
     assert len(set(cube.sample_id.values)) == 10
@@ -68,3 +72,19 @@ def test_killed_worker_and_failing_task(tmp_path):
                            lambda t: (t,), lambda t, v: got.append(v),
                            lambda t, r: failed.append(r), retries=1)
     assert got == ["a"] and len(failed) == 1 and "exploded" in failed[0], (got, failed)
+
+
+def test_driver_writes_what_a_worker_cannot(tmp_path, monkeypatch):
+    """A worker that does not see the run directory (another file system) returns the
+    task Dataset, and the driver writes it: same files, same cube."""
+    from distributed import LocalCluster
+
+    c = load_campaign(write_campaign(tmp_path, CAMP.replace("m = 3", "m = 1").replace(
+        'model = "fem"\nmesh = "coarse"', 'model = "column"')))
+    monkeypatch.setattr(RunStore, "holds", lambda self, token: False)   # in-process workers
+    with LocalCluster(n_workers=1, processes=False, dashboard_address=None) as cl:
+        s = run_campaign(c, scheduler=cl.scheduler_address)
+    store = RunStore(tmp_path / "run")
+    assert s.exit_code == 0 and s.ran == s.total == 3 and s.spans == [], s
+    assert all(store.is_done(x["task"]) for x in store.manifest()["samples"])
+    assert list(store.collect().status.values) == ["ok"] * 3

@@ -92,3 +92,69 @@ def test_failed_route_is_a_status(finished):
     ds = execute_task(t, {n: c.cards[n] for n in t["inputs"]})
     assert ds.attrs["status"].startswith("route failed: demix")
     assert np.isnan(ds.peak_pressure).all()
+
+
+def test_collect_reads_what_read_task_reads(finished):
+    """collect's direct netCDF4 reader gives the values xarray gives."""
+    _, p, store = finished
+    cube = store.collect()
+    for i, t in enumerate(p.tasks):
+        ds = store.read_task(t["id"])
+        assert cube.status.values[i] == ds.attrs["status"]
+        for k in ds.data_vars:
+            a, b = cube[k].isel(sample=i).values, ds[k].values
+            if a.dtype.kind in "fc":
+                np.testing.assert_array_equal(a, b, err_msg=k)
+            else:
+                assert list(a.ravel()) == list(b.ravel()), k
+
+
+def test_run_token_decides_who_writes(finished, tmp_path):
+    """A worker writes its task file only under the token of the run holding the
+    directory; otherwise the Dataset goes back to the driver and nothing is written."""
+    from screening.campaign import run_task
+
+    c, p, _ = finished
+    store = RunStore(tmp_path / "run")
+    t = p.tasks[0]
+    with store.locked():
+        token = store.claim()
+        assert store.holds(token) and not store.holds("another") and not store.holds(None)
+        back = run_task(t, c.cards, str(store.root), "stale-token")
+        assert isinstance(back, xr.Dataset) and not store.task_path(t["id"]).exists()
+        out = run_task(t, c.cards, str(store.root), token)
+        assert out["stored"] and out["task_id"] == t["id"] and out["status"] == "ok"
+        assert out["end"] >= out["start"] and out["write_s"] >= 0
+        assert store.is_done(t["id"])
+        assert store.read_task(t["id"]).attrs["complete"] == 1
+        assert not list(store.tasks.glob(".*.tmp"))              # written atomically
+        store.release("another")                                 # not ours: kept
+        assert store.holds(token)
+        store.release(token)
+        assert not store.token_path.exists()
+        back = run_task(p.tasks[1], c.cards, str(store.root), token)   # the run has ended
+        assert isinstance(back, xr.Dataset) and not store.is_done(p.tasks[1]["id"])
+    assert isinstance(run_task(t, c.cards), xr.Dataset)          # no run directory at all
+
+
+def test_writes_take_no_cluster_lock(finished, tmp_path, monkeypatch):
+    """With a distributed Client current, xarray would guard every variable of a netCDF
+    write with a distributed.Lock (a scheduler round trip each); the store's writes must
+    not."""
+    import distributed
+    from distributed import Client, LocalCluster
+
+    def no_lock(*a, **k):
+        raise AssertionError("a distributed.Lock was taken")
+
+    _, p, store = finished
+    s2 = RunStore(tmp_path / "run")
+    shutil.copytree(store.root, s2.root)
+    t = p.tasks[0]
+    ds = store.read_task(t["id"])
+    with LocalCluster(n_workers=1, processes=False, dashboard_address=None) as cl, \
+            Client(cl):
+        monkeypatch.setattr(distributed.Lock, "__init__", no_lock)
+        s2.write_task(t, ds)
+        s2.collect()
+    assert s2.is_done(t["id"])

@@ -68,6 +68,12 @@ def run(campaign, output, resume, workers, scheduler, scheduler_file, no_progres
     click.echo(f"{s.run_dir}: {s.total} tasks ({s.skipped} already done, {s.ran} run), "
                f"{ok} ok, {s.failed} failed, {s.unreachable} targets without a route; "
                f"{s.wall_s:.1f} s -> {s.run_dir / 'cube.nc'}")
+    if s.ran and s.workers:
+        busy = s.task_seconds + s.write_seconds
+        click.echo(f"tasks: {s.task_seconds:.1f} s simulating + {s.write_seconds:.1f} s writing "
+                   f"on {s.workers} workers; dispatch overhead "
+                   f"{100 * (s.wall_s / (busy / s.workers) - 1):.0f} % of the wall time "
+                   f"(start-up, warm-up, collect included)")
     sys.exit(s.exit_code)
 
 

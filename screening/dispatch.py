@@ -76,17 +76,14 @@ def _warm_netcdf():
 
     import xarray as xr
 
-    from .store import local_write_lock
+    from .ncio import write_atomic
 
     with tempfile.TemporaryDirectory(prefix="tabletscreen-warm-") as d:
         path = os.path.join(d, "warm.nc")
-        with local_write_lock():
-            xr.Dataset({"x": ("a", np.zeros(2)), "s": ("a", np.array(["a", "b"], object))}
-                       ).to_netcdf(path, engine="netcdf4")
+        write_atomic(xr.Dataset({"x": ("a", np.zeros(2)),
+                                 "s": ("a", np.array(["a", "b"], object))}), path)
         with xr.open_dataset(path, engine="netcdf4") as ds:
             ds.load()
-
-
 
 
 class WarmUp(WorkerPlugin):

@@ -59,9 +59,29 @@ def _replace_atomically(path, write) -> Path:
     return path
 
 
+def _to_netcdf_local(ds: xr.Dataset, path) -> None:
+    """``ds.to_netcdf`` under a process-local lock.
+
+    When a ``distributed.Client`` is current (a campaign's driver, or a worker inside a
+    task) xarray's netCDF4 writer takes a ``distributed.Lock`` named after the file, a
+    scheduler round trip per acquire, once per variable: a task file took 0.2-0.5 s in
+    the driver of a running campaign instead of 25 ms, and that serial cost capped a
+    campaign at 3-5 tasks/s whatever the number of workers. No write here needs a
+    cluster-wide lock: every file goes to its own temporary name and is renamed. With
+    the synchronous scheduler configured for the write, xarray uses its threading lock."""
+    try:
+        import dask
+    except ImportError:  # pragma: no cover - dask comes with distributed
+        ds.to_netcdf(path, engine="netcdf4")
+        return
+    with dask.config.set(scheduler="synchronous"):
+        ds.to_netcdf(path, engine="netcdf4")
+
+
 def write_atomic(ds: xr.Dataset, path: str | os.PathLike) -> Path:
-    """Write ``ds`` to netCDF at ``path`` atomically (see :func:`_replace_atomically`)."""
-    return _replace_atomically(path, lambda tmp: ds.to_netcdf(tmp, engine="netcdf4"))
+    """Write ``ds`` to netCDF at ``path`` atomically (see :func:`_replace_atomically`),
+    under a process-local lock (:func:`_to_netcdf_local`)."""
+    return _replace_atomically(path, lambda tmp: _to_netcdf_local(ds, tmp))
 
 
 def write_text_atomic(text: str, path: str | os.PathLike) -> Path:

@@ -216,28 +216,6 @@ def field_grid_coords(grid) -> dict:
 # ----------------------------------------------------------------------------------
 
 
-@contextmanager
-def local_write_lock():
-    """Let xarray guard a netCDF write with a process-local lock.
-
-    When a ``distributed.Client`` is current (the driver's default client, or on a
-    worker inside a task) xarray's netCDF4 writer takes a ``distributed.Lock`` named
-    after the file, a scheduler round trip on every acquire, and it acquires it for every
-    variable: a task file took 0.2-0.5 s in the driver of a running campaign instead of
-    25 ms, and that serial cost capped a campaign at 3-5 tasks/s whatever the number of
-    workers. Nothing here needs a cluster-wide lock: every file goes to its own
-    temporary name and is renamed (:func:`~screening.ncio.write_atomic`), so identical
-    content written twice is harmless. With the synchronous scheduler configured for the
-    write, xarray falls back to its threading lock."""
-    try:
-        import dask
-    except ImportError:  # pragma: no cover - dask comes with distributed
-        yield
-        return
-    with dask.config.set(scheduler="synchronous"):
-        yield
-
-
 class RunStore:
     """The files of one run directory (see the module docstring)."""
 
@@ -347,10 +325,8 @@ class RunStore:
         return self._read_arrays(task_id) is not None
 
     def write_task(self, task: dict, ds: xr.Dataset) -> Path:
-        with local_write_lock():
-            path = write_atomic(stamp(ds, "tabletscreen campaign task result",
-                                      {"task": task_provenance(task)}),
-                                self.task_path(task["id"]))
+        path = write_atomic(stamp(ds, "tabletscreen campaign task result",
+                                  {"task": task_provenance(task)}), self.task_path(task["id"]))
         (self.failed / f"{task['id']}.json").unlink(missing_ok=True)
         return path
 
@@ -495,8 +471,7 @@ class RunStore:
                 "library": m["library"], "press": m["press"], "scene": m["scene"],
                 "tasks": [s["task"] for s in m["samples"]]}
         cube = stamp(cube, f"tabletscreen campaign result cube: {m['name']}", prov)
-        with local_write_lock():
-            write_atomic(cube, self.cube_path)
+        write_atomic(cube, self.cube_path)
         return cube
 
 

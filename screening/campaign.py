@@ -79,7 +79,7 @@ SECONDS_PER_TASK = {
     ("fem", "fine"): (4.0, 0.7),
 }
 ROUTE_SECONDS = 0.03       # building a mixed / demixed card
-STARTUP_SECONDS = 12.0     # local cluster start, numba warm-up, collect and shutdown
+STARTUP_SECONDS = 6.0      # local cluster start, warm-up, collect and shutdown (measured 4-8 s)
 
 
 class _Strict(BaseModel):

@@ -255,3 +255,58 @@ def test_a_yield_stress_plateau_is_a_physical_problem():
     assert len(problems) == 1 and "stops hardening" in problems[0], problems
     tab = json.loads(MCC.attrs["tablet_rho"]) if "tablet_rho" in MCC.attrs else None
     assert check_card(MCC, tab and [tab[0], tab[-1]]) == []
+
+
+def _blend_fe_and_mixed(layout):
+    """MCC-DCPD filling half the die each, compacted frictionless to rho_m 0.8 as an FE
+    blend (``layers``: horizontal layers; ``random``: the virtual press's stratified
+    random elements), and the card mixed from the two cards by Eq 19-23 (0-D)."""
+    from screening.formulation import card_table
+    from screening.lab import assign_components, element_volumes
+    from solver.axisym import compact_fem
+    from solver.point import compact
+
+    dcpd = read_card(LIBRARY / "dcpd.nc")
+    rt, r0 = (np.array([c.attrs[k] for c in (MCC, dcpd)]) for k in ("true_density",
+                                                                    "fill_density"))
+    w_mcc = rt[0] * r0[0] / (rt[0] * r0[0] + rt[1] * r0[1])   # y0 = 1/2 (DESIGN.md 5)
+    mixed = mix([MCC, dcpd], [w_mcc, 1 - w_mcc], ["MCC", "DCPD"])
+    nr, nz = 4, 16
+    if layout == "layers":
+        card = np.repeat(np.arange(nz) >= nz // 2, nr).astype(int)
+    else:
+        card = assign_components(np.array([0.5, 0.5]), element_volumes((nr, nz)),
+                                 np.random.default_rng(0))
+    fe = compact_fem([card_table(MCC), card_table(dcpd)], r0[card], card=card,
+                     to_density=0.8, friction=0.0, double_ended=False, mesh=(nr, nz),
+                     fill_height=8e-3, die_diameter=11.28e-3)
+    pt = compact(card_table(mixed), mixed.attrs["fill_density"], to_density=0.8,
+                 fill_height=8e-3, die_diameter=11.28e-3)
+    assert fe.attrs["status"] == "ok" and pt.attrs["status"] == "ok"
+    # the blend's in-die density: its solid volume (sum of element volume x fill density,
+    # equal to the mixed card's fill density here) over the die volume between the punches
+    vol = element_volumes((nr, nz))
+    solid = float(np.sum(vol * r0[card]) / vol.sum())
+    assert abs(solid / mixed.attrs["fill_density"] - 1) < 0.01
+    fe["rho_m"] = solid * 8e-3 / fe["height"]
+    return fe, pt
+
+
+def test_mixing_reproduces_an_iso_stress_blend():
+    """Eq 19-23 assume every component carries the same stress. Horizontal layers in a
+    frictionless die do exactly that: the mixed card's compaction curve is the layered FE
+    blend's (measured 0.13 % L1, peak within 0.5 %). The virtual press's random blends
+    are stiffer (this one: peak 32 % above the mixed card's, L1 5.5 %), which is why
+    mixing misses the paper there."""
+    from screening.metrics import l1
+
+    out = {}
+    for layout in ("layers", "random"):
+        fe, pt = _blend_fe_and_mixed(layout)
+        lf, lp = fe.stage.values == 0, pt.stage.values == 0
+        out[layout] = (l1(pt.rho_m.values[lp], pt.sigma_top.values[lp], fe.rho_m.values[lf],
+                          fe.sigma_top.values[lf]),
+                       float(fe.sigma_top.values[lf].max() / pt.sigma_top.values[lp].max()))
+    print({k: f"L1 {100 * a:.2f} %, FE / mixed peak {b:.3f}" for k, (a, b) in out.items()})
+    assert out["layers"][0] < 0.005 and abs(out["layers"][1] - 1) < 0.01
+    assert out["random"][1] > 1.05 and out["random"][0] > 4 * out["layers"][0]

@@ -232,21 +232,29 @@ def janssen_mean_stress(sigma_p, sigma_r_sensor, length, z_sensor, die_diameter,
     With ``K = sigma_r / sigma_z`` and full sliding, ``sigma_z(z) = sigma_p exp(-4 mu K z /
     D)`` from a moving punch face (stress ``sigma_p``) over the friction ``length`` (the
     tablet height single-ended, half of it double-ended); the sensor, ``z_sensor`` from
-    that face, reads ``K sigma_z(z_sensor)``, which fixes K (fixed point; ``4 mu K z / D``
-    is small). Returns ``(mean sigma_z, mean sigma_r, K)``, ``mean sigma_z = sigma_p (1 -
-    exp(-y)) / y`` with ``y = 4 mu K length / D`` (Pa, Pa, 1). Works on arrays.
+    that face, reads ``K sigma_z(z_sensor)``, which fixes K: the smaller root of
+    ``K exp(-a K) = sigma_r / sigma_p``, ``a = 4 mu z / D`` (bisection), which is the
+    physical one while ``a K < 1`` (the sensor reads more than ``K / e`` of the punch
+    stress; a powder with K about 0.5 needs mu z / D above 0.5 to break that). Returns
+    ``(mean sigma_z, mean sigma_r, K)``, ``mean sigma_z = sigma_p (1 - exp(-y)) / y`` with
+    ``y = 4 mu K length / D`` (Pa, Pa, 1). Works on arrays.
     """
     sp = np.asarray(sigma_p, float)
     sr = np.asarray(sigma_r_sensor, float)
     c = 4 * float(mu) / float(die_diameter)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         K0 = np.where(sp > 0, sr / sp, 0.0)
-        # K exp(-a K) = K0 has a root only below its maximum, at K = 1 / a; a noisy
-        # sample beyond it (punch stress near 0) takes that maximum
+        # K exp(-a K) rises on [0, 1/a] to its maximum 1/(a e); bisection there. A noisy
+        # sample beyond that maximum (punch stress near 0) takes K = 1/a
         a = np.maximum(c * np.asarray(z_sensor, float), 1e-300)
-        K = np.minimum(K0, 1 / a)
-        for _ in range(40):
-            K = np.minimum(K0 * np.exp(a * K), 1 / a)
+        lo = np.zeros(np.broadcast(K0, a).shape)
+        hi = np.minimum(1 / a, np.e * K0) + lo   # on the branch K = K0 exp(a K) <= e K0
+        for _ in range(64):
+            mid = 0.5 * (lo + hi)
+            below = mid * np.exp(-a * mid) < K0
+            lo = np.where(below, mid, lo)
+            hi = np.where(below, hi, mid)
+        K = 0.5 * (lo + hi)
         y = c * K * length
         g = np.where(y > 1e-12, -np.expm1(-y) / np.where(y > 1e-12, y, 1.0), 1.0)
     sz = sp * g

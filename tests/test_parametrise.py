@@ -298,3 +298,46 @@ def test_user_errors(case):
     bad["F_axial_max"] = bad["F_axial_max"] * 0.1
     with pytest.raises(UserError, match="tablet 0: crushing stresses"):
         parametrise(bad)
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=200, deadline=None)
+@given(K=st.floats(0.05, 1.5), mu=st.floats(0.0, 0.6), H=st.floats(1e-3, 15e-3),
+       frac=st.floats(0.05, 1.0), double=st.booleans(), sp=st.floats(1e5, 5e8))
+def test_janssen_mean_stress_property(K, mu, H, frac, double, sp):
+    """For any K, mu and geometry, a sensor reading made by Janssen gives K back (while
+    ``4 mu K z / D < 1``: beyond, a second K gives the same reading and the smaller is
+    returned), and the mean stress lies between the far-end and the punch stress."""
+    from hypothesis import assume
+
+    from screening.parametrise import janssen_mean_stress
+
+    length = H / 2 if double else H
+    zs = frac * length
+    assume(4 * mu * K * zs / D_DIE < 0.99)
+    sr = K * sp * np.exp(-4 * mu * K * zs / D_DIE)
+    sz, srm, Kg = janssen_mean_stress(sp, sr, length, zs, D_DIE, mu)
+    assert Kg == pytest.approx(K, rel=1e-8)
+    assert sp * np.exp(-4 * mu * K * length / D_DIE) * (1 - 1e-12) <= sz <= sp * (1 + 1e-12)
+    assert srm == pytest.approx(K * sz, rel=1e-12)
+
+
+@settings(max_examples=300, deadline=None)
+@given(p=st.floats(1e6, 3e8), ratio=st.floats(0.05, 2.0), R=st.floats(0.1, 1.5),
+       d=st.floats(1e4, 2e7), beta=st.floats(20.0, 75.0), alpha=st.floats(0.0, 0.1))
+def test_cap_through_a_point_property(p, ratio, R, d, beta, alpha):
+    """p_a_on_cap puts (p, q) on the cap of Eq 10 whenever the point lies below the shear
+    line, and says NaN otherwise."""
+    from screening.parametrise import cap_factor, p_a_on_cap
+
+    q = ratio * p
+    pa = p_a_on_cap(p, q, R, d, beta, alpha)
+    below = q / cap_factor(beta, alpha) < d + p * np.tan(np.radians(beta))
+    if not below:
+        assert np.isnan(pa)
+        return
+    assert -d / np.tan(np.radians(beta)) < pa < p
+    assert abs(cap_residual(p, q, pa, R, d, beta, alpha)) <= 1e-7 * p

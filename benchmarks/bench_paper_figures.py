@@ -13,7 +13,8 @@ For every formulation of the library (one data set each), with the standard FEM:
 
 each card is simulated for every tablet of the target's data set and compared with the
 replicates (Eq 30): mean +- sd of the per-tablet mean L1, beside the replicate
-variability. Prints the tables and writes them to benchmarks/results/paper_figures.txt.
+variability; and, beyond the paper, demixing MCC and DCPD along the MCC-DCPD binary line.
+Prints the tables; a run of all of them writes benchmarks/results/paper_figures.txt.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from screening.validation import validate
 
 ROOT = Path(__file__).resolve().parent.parent
 THIRD = 1 / 3
+ALL = "fig1,mixing,dilution,demixing,binary"
 
 
 def key(comp: dict) -> tuple:
@@ -85,7 +87,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--library", default=str(ROOT / "campaigns" / "library" / "benchmark"))
     ap.add_argument("--mesh", default="standard")
-    ap.add_argument("--only", default="fig1,mixing,dilution,demixing")
+    ap.add_argument("--only", default=ALL)
     a = ap.parse_args()
     lib = load_library(Path(a.library))
     if not lib:
@@ -150,11 +152,26 @@ def main():
                     rows.append(("DCPD from MCC-STA 50/50 + 33/33/33 (paper: fails)", None,
                                  None, None, 0, str(exc)[:70]))
             out.append(table(title, rows, goal))
+    if "binary" in only:
+        rows = []
+        m75, m50, m25 = comp(0.75, 0.25, 0), comp(0.5, 0.5, 0), comp(0.25, 0.75, 0)
+        for target, use in (("MCC", [m75, m50]), ("DCPD", [m25, m50]),
+                            ("MCC", [m75, m50, m25]), ("DCPD", [m25, m50, m75])):
+            names = [lib[key(c)][0] for c in use]
+            label = f"{target} from {' + '.join(names)}"
+            try:
+                card = demix({target: 1.0}, [cards[key(c)] for c in use], names)
+                rows.append(row(label, card, lib[key({target: 1.0})][1], a.mesh))
+            except UserError as exc:
+                rows.append((label, None, None, None, 0, str(exc)[:60]))
+        out.append(table("Demixing along the MCC-DCPD line (not in the paper; the target lies "
+                         "one input spacing beyond the nearest input, about 3 in Fig 6-7)", rows))
     text = "\n".join(out)
     print(text)
-    res = ROOT / "benchmarks" / "results"
-    res.mkdir(exist_ok=True)
-    (res / "paper_figures.txt").write_text(text + "\n")
+    if set(only) == set(ALL.split(",")):  # only the whole set replaces the stored tables
+        res = ROOT / "benchmarks" / "results"
+        res.mkdir(exist_ok=True)
+        (res / "paper_figures.txt").write_text(text + "\n")
 
 
 if __name__ == "__main__":

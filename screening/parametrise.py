@@ -637,10 +637,13 @@ def _with_loading_points(ds, table, rho, vals, rho_m_A, fill, alpha, info, frict
     return DPCTable(rho=grid, pb=np.maximum.accumulate(pb), **out), info, int(use.sum())
 
 
-def sigma_functions(ds: xr.Dataset, rho_m_A, rho_tab, fill_density, n: int = 81):
+def sigma_functions(ds: xr.Dataset, rho_m_A, rho_tab, fill_density, n: int = 81,
+                    friction=None):
     """rho_m(sigma_z) on loading and rho(rho_m) (DESIGN.md 4.1) on a sigma grid from 0.
 
-    rho_m(sigma_z): every loading curve (start to A, sigma_z the mean punch stress, made
+    rho_m(sigma_z): every loading curve (start to A, sigma_z the mean punch stress, or with
+    ``friction = (mu, die_diameter, double_ended, sensor_height)`` the tablet's
+    friction-corrected mean axial stress as at point A; made
     monotone by a running maximum) is interpolated on the grid where it reaches that
     stress and the curves are averaged (pooled replicates and tablets); the result is
     made non-decreasing, starting at the fill density. rho(rho_m): piecewise linear
@@ -658,6 +661,13 @@ def sigma_functions(ds: xr.Dataset, rho_m_A, rho_tab, fill_density, n: int = 81)
                 continue
             sz, rm = sz[ok], rm[ok]
             a = int(np.argmax(sz))
+            if friction is not None and friction[0] > 0:
+                mu, D, double, hs = friction
+                h, sr = c["height"].values[ok], c["sigma_r"].values[ok]
+                top = sz if double else c["sigma_top"].values[ok]
+                sz = janssen_mean_stress(top, np.where(np.isfinite(sr), sr, 0.0),
+                                         h * (0.5 if double else 1.0),
+                                         0.5 * h if double else h - hs, D, mu)[0]
             s, r = np.maximum.accumulate(sz[: a + 1]), rm[: a + 1]
             keep = np.concatenate([[True], np.diff(s) > 0])
             curves.append((s[keep], r[keep]))
@@ -738,7 +748,8 @@ def parametrise(ds: xr.Dataset, *, alpha: float = 0.03, where: str = "data set",
         rep[f"mu_{e}"].values).any() else float("nan") for e in FRICTION_ESTIMATORS}
     used = rep.attrs["wall_friction_estimator"]
     wall = float(rep.attrs["wall_friction"])
-    sigma, rho_m_load, rho_out, _ = sigma_functions(ds, rep["rho_m_A"].values, rho, fill)
+    sigma, rho_m_load, rho_out, _ = sigma_functions(ds, rep["rho_m_A"].values, rho, fill,
+                                                    friction=_friction_geometry(ds, rep))
     comp = ds.attrs.get("composition", "{}")
     comp = json.loads(comp) if isinstance(comp, str) else dict(comp)
     card = make_card(table, true_density=float(ds.attrs["true_density"]), fill_density=fill,

@@ -242,6 +242,18 @@ def test_friction_correction_gives_back_the_punch_curve():
     print(f"L1 with the friction correction {l1[True]:.2f} %, without {l1[False]:.2f} %")
     assert l1[True] < 0.6 * l1[False]
     assert l1[True] < 1.5
+    # the card's rho_m(sigma) (what mixing reads) is its own frictionless 0-D curve
+    from screening.formulation import card_table
+    from solver.point import compact
+
+    card = parametrise(ds, wall_friction=0.2)
+    s, rl = card.sigma.values, card.rho_m_load.values
+    r = compact(card_table(card), card.attrs["fill_density"], to_pressure=0.95 * s[-1],
+                fill_height=10e-3, die_diameter=D_DIE)
+    load = r.stage.values == 0
+    at = np.linspace(0.1, 0.9, 9) * s[-1]
+    np.testing.assert_allclose(np.interp(at, s, rl), np.interp(at, r.sigma_top.values[load],
+                                                               r.rho_m.values[load]), atol=3e-3)
 
 
 def test_extrapolations_bounded_and_monotone(case):

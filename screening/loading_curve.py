@@ -39,8 +39,8 @@ def mean_loading_curve(ds: xr.Dataset, rho_m, friction=None
     Without ``friction`` these are the mean punch stress and the sensor's reading; with
     ``friction = (mu, die_diameter, double_ended, sensor_height)`` each sample is first
     turned into the tablet's height-averaged stresses
-    (:func:`screening.parametrise.janssen_mean_stress`), as at point A."""
-    from .parametrise import janssen_mean_stress
+    (:func:`screening.parametrise.tablet_stresses`), as at point A."""
+    from .parametrise import tablet_stresses
 
     rho_m = np.asarray(rho_m, float)
     sz_sum = np.zeros(rho_m.size)
@@ -49,19 +49,13 @@ def mean_loading_curve(ds: xr.Dataset, rho_m, friction=None
     for i in range(ds.sizes["tablet"]):
         for j in range(ds.sizes["replicate"]):
             c = ds.isel(tablet=i, replicate=j)
-            sz = 0.5 * (c["sigma_top"].values + c["sigma_bottom"].values)
-            sr = c["sigma_r"].values
-            rm = c["rho_m"].values
-            ok = np.isfinite(sz) & np.isfinite(sr) & np.isfinite(rm)
+            top, bottom, sr, h, rm = (c[k].values for k in ("sigma_top", "sigma_bottom",
+                                                             "sigma_r", "height", "rho_m"))
+            ok = np.isfinite(top + bottom) & np.isfinite(sr) & np.isfinite(rm)
             if ok.sum() < 5:
                 continue
-            sz, sr, rm = sz[ok], sr[ok], rm[ok]
-            if friction is not None and friction[0] > 0:
-                mu, D, double, hs = friction
-                h = c["height"].values[ok]
-                top = sz if double else c["sigma_top"].values[ok]
-                sz, sr, _ = janssen_mean_stress(top, sr, h * (0.5 if double else 1.0),
-                                                0.5 * h if double else h - hs, D, mu)
+            sz, sr = tablet_stresses(top[ok], bottom[ok], sr[ok], h[ok], friction)
+            rm = rm[ok]
             a = int(np.argmax(sz))
             r = np.maximum.accumulate(rm[: a + 1])
             keep = np.concatenate([[True], np.diff(r) > 0])

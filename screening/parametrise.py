@@ -261,6 +261,27 @@ def janssen_mean_stress(sigma_p, sigma_r_sensor, length, z_sensor, die_diameter,
     return sz, K * sz, K
 
 
+def tablet_stresses(sigma_top, sigma_bottom, sigma_r, height, friction=None):
+    """``(sigma_z, sigma_r)`` of the tablet (Pa) from the punch stresses, the sensor reading
+    and the punch gap: the mean punch stress and the reading as they are, or with
+    ``friction = (mu, die_diameter, double_ended, sensor_height)`` their height averages
+    under Janssen friction (:func:`janssen_mean_stress`: from both punches towards the
+    mid-plane sensor double-ended, from the upper punch over the whole height with the
+    sensor ``sensor_height`` above the lower one single-ended)."""
+    top = np.asarray(sigma_top, float)
+    sz = 0.5 * (top + np.asarray(sigma_bottom, float))
+    sr = np.asarray(sigma_r, float)
+    if friction is None or not friction[0] > 0:
+        return sz, sr
+    mu, D, double, hs = friction
+    h = np.asarray(height, float)
+    if double:
+        out = janssen_mean_stress(sz, sr, 0.5 * h, 0.5 * h, D, mu)
+    else:
+        out = janssen_mean_stress(top, sr, h, h - hs, D, mu)
+    return out[0], out[1]
+
+
 # ----------------------------------------------------------------------------------
 # one compaction
 # ----------------------------------------------------------------------------------
@@ -449,11 +470,9 @@ def parametrise_report(ds: xr.Dataset, *, alpha: float = 0.03, where: str = "dat
     mu_used = float(np.clip(mu_used, 0.0, 4.99))
     tab["sigma_z_punch_A"] = tab["sigma_z_A"].copy()
     if friction_correction and mu_used > 0:
-        L = per["height_A"] * (0.5 if double else 1.0)
-        zs = 0.5 * per["height_A"] if double else per["height_A"] - z_sensor
-        sz_c, sr_c, _ = janssen_mean_stress(
-            per["sigma_z_A"] if double else per["sigma_top_A"], per["sigma_r_A"], L, zs,
-            D_die, mu_used)
+        sz_c, sr_c = tablet_stresses(per["sigma_top_A"], per["sigma_bottom_A"],
+                                     per["sigma_r_A"], per["height_A"],
+                                     (mu_used, D_die, double, z_sensor))
         p_c, q_c = p_q(sz_c, sr_c)
         rho_c = {"rho_eq18": density_eq18(per["rho_m_A"], sz_c, per["E"], per["nu"]),
                  "rho_hydrostatic": density_hydrostatic(per["rho_m_A"], p_c, per["E"],
@@ -659,15 +678,12 @@ def sigma_functions(ds: xr.Dataset, rho_m_A, rho_tab, fill_density, n: int = 81,
             ok = np.isfinite(sz) & np.isfinite(rm)
             if ok.sum() < 3:
                 continue
-            sz, rm = sz[ok], rm[ok]
-            a = int(np.argmax(sz))
-            if friction is not None and friction[0] > 0:
-                mu, D, double, hs = friction
-                h, sr = c["height"].values[ok], c["sigma_r"].values[ok]
-                top = sz if double else c["sigma_top"].values[ok]
-                sz = janssen_mean_stress(top, np.where(np.isfinite(sr), sr, 0.0),
-                                         h * (0.5 if double else 1.0),
-                                         0.5 * h if double else h - hs, D, mu)[0]
+            a = int(np.argmax(sz[ok]))
+            sr = c["sigma_r"].values[ok]
+            sz = tablet_stresses(c["sigma_top"].values[ok], c["sigma_bottom"].values[ok],
+                                 np.where(np.isfinite(sr), sr, 0.0), c["height"].values[ok],
+                                 friction)[0]
+            rm = rm[ok]
             s, r = np.maximum.accumulate(sz[: a + 1]), rm[: a + 1]
             keep = np.concatenate([[True], np.diff(s) > 0])
             curves.append((s[keep], r[keep]))

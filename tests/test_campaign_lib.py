@@ -28,3 +28,14 @@ def write_campaign(folder: Path, text: str, name: str = "camp.toml") -> Path:
     path = folder / name
     path.write_text(text)
     return path
+
+
+def lattice_campaign(model: str, m: int, to_density, *, mesh: str | None = None,
+                     dispatch: str = "") -> str:
+    """A ternary {m} lattice campaign on the ``library/`` cards, run in ``run/``;
+    ``dispatch`` is the body of an optional ``[dispatch]`` table."""
+    levels = ", ".join(f"{r:g}" for r in to_density)
+    return (f'components = ["MCC", "DCPD", "STA"]\nlibrary = ["library/*.nc"]\n'
+            f'[targets]\ndesign = "lattice"\nm = {m}\n[stages]\nto_density = [{levels}]\n'
+            f'[scene]\nmodel = "{model}"\n' + (f'mesh = "{mesh}"\n' if mesh else "")
+            + '[output]\nrun_dir = "run"\n' + (f"[dispatch]\n{dispatch}\n" if dispatch else ""))

@@ -3,28 +3,13 @@
 import os
 import signal
 
-from test_campaign_lib import write_campaign
+from test_campaign_lib import lattice_campaign, write_campaign
 
 from screening.campaign import load_campaign, run_campaign
 from screening.store import RunStore
 
-CAMP = """
-components = ["MCC", "DCPD", "STA"]
-library = ["library/*.nc"]
-[targets]
-design = "lattice"
-m = 3
-[stages]
-to_density = [0.7, 0.8]
-[scene]
-model = "fem"
-mesh = "coarse"
-[output]
-run_dir = "run"
-[dispatch]
-workers = 2
-retries = 1
-"""
+CAMP = lattice_campaign("fem", 3, (0.7, 0.8), mesh="coarse",
+                        dispatch="workers = 2\nretries = 1")
 
 
 def _boom(x):

@@ -10,21 +10,9 @@ from pathlib import Path
 
 import pytest
 import xarray as xr
-from test_campaign_lib import write_campaign
+from test_campaign_lib import lattice_campaign, write_campaign
 
-CAMP = """
-components = ["MCC", "DCPD", "STA"]
-library = ["library/*.nc"]
-[targets]
-design = "lattice"
-m = 2
-[stages]
-to_density = [0.75]
-[scene]
-model = "column"
-[output]
-run_dir = "run"
-"""
+CAMP = lattice_campaign("column", 2, (0.75,))
 
 BIN = Path(sys.executable).parent
 

@@ -5,26 +5,12 @@ command every night) relies on: a second run on a busy directory exits at once w
 import re
 
 from click.testing import CliRunner
-from test_campaign_lib import write_campaign
+from test_campaign_lib import lattice_campaign, write_campaign
 
 from screening.cli import main
 from screening.store import RunStore
 
-CAMP = """
-components = ["MCC", "DCPD", "STA"]
-library = ["library/*.nc"]
-[targets]
-design = "lattice"
-m = 2
-[stages]
-to_density = [0.75]
-[scene]
-model = "point"
-[output]
-run_dir = "run"
-[dispatch]
-workers = 1
-"""
+CAMP = lattice_campaign("point", 2, (0.75,), dispatch="workers = 1")
 
 
 def test_a_second_run_on_a_busy_directory_exits_with_1(tmp_path):

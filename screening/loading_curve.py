@@ -31,44 +31,50 @@ MIN_CURVES = 1  # compactions that must reach a point (above the second densest 
 # the densest tablet's replicates do, as many as make its point A)
 
 
-def mean_loading_curve(ds: xr.Dataset, rho_m, friction=None
-                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Mean axial and radial stress (Pa) on loading at in-die densities ``rho_m``, over
-    every compaction that reaches them; and how many do.
+def loading_curves(ds: xr.Dataset, friction=None) -> list[tuple[np.ndarray, ...]]:
+    """The loading part (first sample to the peak mean punch stress, point A) of every
+    compaction of a data set: ``(sigma_z, sigma_r, rho_m)`` arrays (Pa, Pa, 1).
 
-    Without ``friction`` these are the mean punch stress and the sensor's reading; with
-    ``friction = (mu, die_diameter, double_ended, sensor_height)`` each sample is first
-    turned into the tablet's height-averaged stresses
-    (:func:`screening.parametrise.tablet_stresses`), as at point A."""
+    Without ``friction`` the stresses are the mean punch stress and the sensor's reading;
+    with ``friction = (mu, die_diameter, double_ended, sensor_height)`` the tablet's
+    height-averaged stresses (:func:`screening.parametrise.tablet_stresses`), as at A.
+    Compactions with fewer than 5 finite samples (replicates not run) are left out."""
     from .parametrise import tablet_stresses
 
+    top, bottom, sr, h, rm = (ds[k].values for k in ("sigma_top", "sigma_bottom", "sigma_r",
+                                                      "height", "rho_m"))
+    out = []
+    for i in range(top.shape[0]):
+        for j in range(top.shape[1]):
+            ok = np.isfinite(top[i, j] + bottom[i, j] + sr[i, j] + h[i, j] + rm[i, j])
+            if ok.sum() < 5:
+                continue
+            a = int(np.argmax(top[i, j][ok] + bottom[i, j][ok])) + 1
+            sz_c, sr_c = tablet_stresses(top[i, j][ok][:a], bottom[i, j][ok][:a],
+                                         sr[i, j][ok][:a], h[i, j][ok][:a], friction)
+            out.append((sz_c, sr_c, rm[i, j][ok][:a]))
+    return out
+
+
+def mean_loading_curve(curves, rho_m) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean axial and radial stress (Pa) of the loading ``curves`` (:func:`loading_curves`)
+    at in-die densities ``rho_m``, over every curve that reaches them; and how many do."""
     rho_m = np.asarray(rho_m, float)
     sz_sum = np.zeros(rho_m.size)
     sr_sum = np.zeros(rho_m.size)
     n = np.zeros(rho_m.size)
-    for i in range(ds.sizes["tablet"]):
-        for j in range(ds.sizes["replicate"]):
-            c = ds.isel(tablet=i, replicate=j)
-            top, bottom, sr, h, rm = (c[k].values for k in ("sigma_top", "sigma_bottom",
-                                                             "sigma_r", "height", "rho_m"))
-            ok = np.isfinite(top + bottom) & np.isfinite(sr) & np.isfinite(rm)
-            if ok.sum() < 5:
-                continue
-            sz, sr = tablet_stresses(top[ok], bottom[ok], sr[ok], h[ok], friction)
-            rm = rm[ok]
-            a = int(np.argmax(sz))
-            r = np.maximum.accumulate(rm[: a + 1])
-            keep = np.concatenate([[True], np.diff(r) > 0])
-            m = rho_m <= r[-1]
-            sz_sum[m] += np.interp(rho_m[m], r[keep], sz[: a + 1][keep])
-            sr_sum[m] += np.interp(rho_m[m], r[keep], sr[: a + 1][keep])
-            n[m] += 1
+    for sz, sr, rm in curves:
+        r = np.maximum.accumulate(rm)
+        keep = np.concatenate([[True], np.diff(r) > 0])
+        m = rho_m <= r[-1]
+        sz_sum[m] += np.interp(rho_m[m], r[keep], sz[keep])
+        sr_sum[m] += np.interp(rho_m[m], r[keep], sr[keep])
+        n[m] += 1
     with np.errstate(invalid="ignore", divide="ignore"):
         return sz_sum / n, sr_sum / n, n
 
 
-def point_densities(rho_m_A, fill_density: float, ds: xr.Dataset, friction=None
-                    ) -> np.ndarray:
+def point_densities(rho_m_A, fill_density: float, curves) -> np.ndarray:
     """In-die densities of the loading-curve points: ``BETWEEN`` inside each interval
     between tablets, and every ``LOW_SPACING`` from where the mean punch stress reaches
     ``LOW_STRESS`` up to the lowest tablet."""
@@ -76,7 +82,7 @@ def point_densities(rho_m_A, fill_density: float, ds: xr.Dataset, friction=None
     f = (np.arange(1, BETWEEN + 1) / (BETWEEN + 1))[None, :]
     between = (a[:-1, None] + f * np.diff(a)[:, None]).ravel()
     probe = np.linspace(fill_density, a[0], 201)[1:-1]
-    sz, _, n = mean_loading_curve(ds, probe, friction)
+    sz, _, n = mean_loading_curve(curves, probe)
     ok = (sz >= LOW_STRESS) & (n >= MIN_CURVES)
     low = np.array([])
     if ok.any():
@@ -104,16 +110,16 @@ def _plastic_density(rho_m, p, table: DPCTable):
     return float("nan")
 
 
-def loading_points(ds: xr.Dataset, table: DPCTable, rho_m_A, fill_density: float,
-                   alpha: float, friction=None) -> dict[str, np.ndarray]:
+def loading_points(curves, table: DPCTable, rho_m_A, fill_density: float,
+                   alpha: float) -> dict[str, np.ndarray]:
     """Cap points on the mean loading curve (module docstring): arrays ``rho_m``, ``rho``,
     ``sigma_z``, ``sigma_r``, ``n_curves`` and the parameters ``E nu d beta R pb``
-    (``table``'s except pb); ``friction`` as in :func:`mean_loading_curve`. Points where
+    (``table``'s except pb), from the ``curves`` of :func:`loading_curves`. Points where
     the cap cannot pass (above the shear line) are left out."""
     from .parametrise import p_a_on_cap, p_q, yield_stress
 
-    rm = point_densities(rho_m_A, fill_density, ds, friction)
-    sz, sr, n = mean_loading_curve(ds, rm, friction)
+    rm = point_densities(rho_m_A, fill_density, curves)
+    sz, sr, n = mean_loading_curve(curves, rm)
     rows = []
     tab = {k: np.asarray(getattr(table, k), float) for k in ("rho", "E", "nu", "d", "beta", "R")}
     for k in range(rm.size):

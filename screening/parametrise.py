@@ -44,6 +44,7 @@ from solver.dpc import DPCTable
 
 from .errors import UserError
 from .formulation import make_card
+from .loading_curve import loading_curves, loading_points
 
 SQRT13 = math.sqrt(13.0)
 DENSITY_CHOICES = ("eq18", "hydrostatic", "out_of_die")
@@ -613,13 +614,13 @@ def build_table(rho, values: dict, fill_density: float, alpha: float = 0.03):
 
 def _friction_geometry(ds, rep):
     """``(mu, die diameter, double-ended, sensor height)`` for the friction correction of
-    the loading-curve points (mu 0: none)."""
+    the loading curves (mu 0: none)."""
     mu = float(rep.attrs["wall_friction"]) if int(rep.attrs["friction_correction"]) else 0.0
     return (mu, float(ds.attrs["die_diameter"]), bool(int(ds.attrs.get("double_ended", 1))),
             float(ds.attrs.get("sensor_height", float("nan"))))
 
 
-def _with_loading_points(ds, table, rho, vals, rho_m_A, fill, alpha, info, friction):
+def _with_loading_points(curves, table, rho, vals, rho_m_A, fill, alpha, info):
     """The tablets' table with pb from the loading-curve points added.
 
     Only pb changes: E, nu, d, beta, R and alpha stay the tablets' (interpolated onto the
@@ -628,9 +629,7 @@ def _with_loading_points(ds, table, rho, vals, rho_m_A, fill, alpha, info, frict
     ``2 x PB_START`` are left out so that the quadratic keeps its start), and the
     high-density fit over the densest window of tablets and points. Returns
     ``(table, info, number of points used)``."""
-    from .loading_curve import loading_points
-
-    pts = loading_points(ds, table, rho_m_A, fill, alpha, friction)
+    pts = loading_points(curves, table, rho_m_A, fill, alpha)
     if pts["rho"].size == 0:
         return table, info, 0
     far = np.min(np.abs(pts["rho"][:, None] - rho[None, :]), axis=1) > MIN_POINT_GAP
@@ -656,37 +655,23 @@ def _with_loading_points(ds, table, rho, vals, rho_m_A, fill, alpha, info, frict
     return DPCTable(rho=grid, pb=np.maximum.accumulate(pb), **out), info, int(use.sum())
 
 
-def sigma_functions(ds: xr.Dataset, rho_m_A, rho_tab, fill_density, n: int = 81,
-                    friction=None):
+def sigma_functions(loading, rho_m_A, rho_tab, fill_density, n: int = 81):
     """rho_m(sigma_z) on loading and rho(rho_m) (DESIGN.md 4.1) on a sigma grid from 0.
 
-    rho_m(sigma_z): every loading curve (start to A, sigma_z the mean punch stress, or with
-    ``friction = (mu, die_diameter, double_ended, sensor_height)`` the tablet's
-    friction-corrected mean axial stress as at point A; made
-    monotone by a running maximum) is interpolated on the grid where it reaches that
+    rho_m(sigma_z): every loading curve (``loading``, from
+    :func:`screening.loading_curve.loading_curves`: the stress as at point A, friction-
+    corrected when the card is; made monotone by a running maximum) is interpolated on the
+    grid where it reaches that
     stress and the curves are averaged (pooled replicates and tablets); the result is
     made non-decreasing, starting at the fill density. rho(rho_m): piecewise linear
     through (fill, fill) and the tablets' (rho_m,A, rho), made non-decreasing; above the
     densest tablet the ratio rho / rho_m is held, capped at 1.
     """
     curves = []
-    for i in range(ds.sizes["tablet"]):
-        for j in range(ds.sizes["replicate"]):
-            c = ds.isel(tablet=i, replicate=j)
-            sz = 0.5 * (c["sigma_top"].values + c["sigma_bottom"].values)
-            rm = c["rho_m"].values
-            ok = np.isfinite(sz) & np.isfinite(rm)
-            if ok.sum() < 3:
-                continue
-            a = int(np.argmax(sz[ok]))
-            sr = c["sigma_r"].values[ok]
-            sz = tablet_stresses(c["sigma_top"].values[ok], c["sigma_bottom"].values[ok],
-                                 np.where(np.isfinite(sr), sr, 0.0), c["height"].values[ok],
-                                 friction)[0]
-            rm = rm[ok]
-            s, r = np.maximum.accumulate(sz[: a + 1]), rm[: a + 1]
-            keep = np.concatenate([[True], np.diff(s) > 0])
-            curves.append((s[keep], r[keep]))
+    for sz, _, rm in loading:
+        s = np.maximum.accumulate(sz)
+        keep = np.concatenate([[True], np.diff(s) > 0])
+        curves.append((s[keep], rm[keep]))
     smax = float(np.median([c[0][-1] for c in curves]))
     grid = np.linspace(0.0, max(c[0][-1] for c in curves), n)
     acc = np.zeros(n)
@@ -755,17 +740,16 @@ def parametrise(ds: xr.Dataset, *, alpha: float = 0.03, where: str = "data set",
                             "crushing data)")
     table, info = build_table(rho[order], vals, fill, alpha)
     n_loading = 0
+    curves = loading_curves(ds, _friction_geometry(ds, rep))
     if cap_points == "loading":
-        fric = _friction_geometry(ds, rep)
-        table, info, n_loading = _with_loading_points(ds, table, rho[order], vals,
+        table, info, n_loading = _with_loading_points(curves, table, rho[order], vals,
                                                       rep["rho_m_A"].values[order], fill,
-                                                      alpha, info, fric)
+                                                      alpha, info)
     mu = {e: float(np.nanmean(rep[f"mu_{e}"].values)) if np.isfinite(
         rep[f"mu_{e}"].values).any() else float("nan") for e in FRICTION_ESTIMATORS}
     used = rep.attrs["wall_friction_estimator"]
     wall = float(rep.attrs["wall_friction"])
-    sigma, rho_m_load, rho_out, _ = sigma_functions(ds, rep["rho_m_A"].values, rho, fill,
-                                                    friction=_friction_geometry(ds, rep))
+    sigma, rho_m_load, rho_out, _ = sigma_functions(curves, rep["rho_m_A"].values, rho, fill)
     comp = ds.attrs.get("composition", "{}")
     comp = json.loads(comp) if isinstance(comp, str) else dict(comp)
     card = make_card(table, true_density=float(ds.attrs["true_density"]), fill_density=fill,

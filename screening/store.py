@@ -216,6 +216,12 @@ def field_grid_coords(grid) -> dict:
 # ----------------------------------------------------------------------------------
 
 
+def _finished(attrs: dict, task_id: str) -> bool:
+    """A task file counts only when it says it is complete and is the task it is named
+    after (a partial or foreign file is never collected)."""
+    return attrs.get("complete") == 1 and attrs.get("task_id") == task_id
+
+
 class RunStore:
     """The files of one run directory (see the module docstring)."""
 
@@ -293,9 +299,7 @@ class RunStore:
                 ds = ds.load()
         except Exception:  # noqa: BLE001 - any unreadable file is "not finished"
             return None
-        if ds.attrs.get("complete") != 1 or ds.attrs.get("task_id") != task_id:
-            return None
-        return ds
+        return ds if _finished(ds.attrs, task_id) else None
 
     def _read_arrays(self, task_id: str) -> tuple[dict, dict] | None:
         """(attributes, variables as numpy arrays) of a finished task file, or None as
@@ -313,7 +317,7 @@ class RunStore:
             # xarray's own locks, in its order: netCDF-C and HDF5 are not thread-safe
             with NETCDFC_LOCK, HDF5_LOCK, netCDF4.Dataset(path) as nc:
                 attrs = {k: nc.getncattr(k) for k in nc.ncattrs()}
-                if attrs.get("complete") != 1 or attrs.get("task_id") != task_id:
+                if not _finished(attrs, task_id):
                     return None
                 nc.set_auto_maskandscale(False)
                 data = {k: np.asarray(v[...]) for k, v in nc.variables.items()}

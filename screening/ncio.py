@@ -69,11 +69,8 @@ def _to_netcdf_local(ds: xr.Dataset, path) -> None:
     campaign at 3-5 tasks/s whatever the number of workers. No write here needs a
     cluster-wide lock: every file goes to its own temporary name and is renamed. With
     the synchronous scheduler configured for the write, xarray uses its threading lock."""
-    try:
-        import dask
-    except ImportError:  # pragma: no cover - dask comes with distributed
-        ds.to_netcdf(path, engine="netcdf4")
-        return
+    import dask
+
     with dask.config.set(scheduler="synchronous"):
         ds.to_netcdf(path, engine="netcdf4")
 

@@ -69,11 +69,11 @@ def run(campaign, output, resume, workers, scheduler, scheduler_file, no_progres
                f"{ok} ok, {s.failed} failed, {s.unreachable} targets without a route; "
                f"{s.wall_s:.1f} s -> {s.run_dir / 'cube.nc'}")
     if s.ran and s.workers:
-        busy = s.task_seconds + s.write_seconds
+        ideal = (s.task_seconds + s.write_seconds) / s.workers
         click.echo(f"tasks: {s.task_seconds:.1f} s simulating + {s.write_seconds:.1f} s writing "
-                   f"on {s.workers} workers; dispatch overhead "
-                   f"{100 * (s.wall_s / (busy / s.workers) - 1):.0f} % of the wall time "
-                   f"(start-up, warm-up, collect included)")
+                   f"on {s.workers} workers ({ideal:.1f} s of wall time); the other "
+                   f"{max(s.wall_s - ideal, 0.0):.1f} s: cluster start-up, warm-up (numba "
+                   f"compiles on first use), dispatch and collect")
     sys.exit(s.exit_code)
 
 

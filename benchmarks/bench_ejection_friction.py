@@ -1,13 +1,16 @@
 """Wall friction from the ejection force on data the library does not hold (issue 15).
 
     python benchmarks/bench_ejection_friction.py [--fresh 3] [--tablets 4] [--replicates 3]
-        [--mesh standard] [--only fresh,frictionless]
+        [--mesh standard] [--only fresh,frictionless,library]
 
 * ``fresh``: compositions drawn with a seed from a fixed string that nothing else uses
   (:data:`SEED_TEXT`), pressed here on the double-ended virtual press with their ejection
-  forces, parametrised with the default options: the friction each card takes (the
-  column-refined ejection estimate, and the simple Coulomb one) against the truth (the
-  data set's ``wall_friction``), beside the paper's estimate (Eq 7-8).
+  forces and the die-wall sensor through the ejection, parametrised with the default
+  options: the friction each card takes (the sensor sweep, unrefined and refined by one
+  FEM run, the default) against the truth (the data set's ``wall_friction``), beside the
+  same data without the sensor (the residual-state basis) and the paper's estimate
+  (Eq 7-8).
+* ``library``: the same estimates on the bundled benchmark library (10 replicates).
 * ``frictionless``: MCC pressed on the double-ended virtual press without friction and
   without ejection forces (no friction signal): the default card (estimator ``none``)
   against the card of ``wall_friction=0`` and the paper's estimate, each against the
@@ -59,28 +62,64 @@ def fresh_compositions(n):
 def fresh(a) -> str:
     lines = [f"Fresh compositions (seed {SEED} from '{SEED_TEXT}'), {a.tablets} tablets x "
              f"{a.replicates} replicates, mesh {a.mesh}, double-ended, default options",
-             f"{'formulation':<22}{'truth':>8}{'simple':>16}{'column':>16}{'paper':>16}"
-             f"  estimator  press s"]
-    errs = {"simple": [], "column": [], "paper": []}
+             f"{'formulation':<22}{'truth':>8}{'sweep':>16}{'default':>16}"
+             f"{'residual':>16}{'paper':>16}  basis  press s"]
+    errs = {"sweep": [], "default": [], "residual": [], "paper": []}
     for c in fresh_compositions(a.fresh):
         name = composition_name(c)
         t0 = time.perf_counter()
         ds = press_formulation(c, tablets=a.tablets, replicates=a.replicates, seed=SEED,
                                mesh=a.mesh)
         press_s = time.perf_counter() - t0
-        card = parametrise(ds, where=name)
-        truth = float(ds.attrs["wall_friction"])
-        mu = {"simple": card.attrs["wall_friction_ejection_simple"],
-              "column": card.attrs["wall_friction"], "paper": card.attrs["wall_friction_paper"]}
+        card, truth, mu = estimates(ds, name)
         line = f"{name:<22}{truth:>8.4f}"
         for k, v in mu.items():
             errs[k].append(100 * (v / truth - 1))
             line += f"{v:>9.4f} {errs[k][-1]:>+5.1f}%"
-        line += f"  {card.attrs['wall_friction_estimator']:<9}  {press_s:6.0f}"
+        line += f"  {card.attrs['ejection_basis']:<5}  {press_s:6.0f}"
         lines.append(line)
         print(line, flush=True)
     lines.append(f"{'max |error|':<30}" + "".join(
         f"{np.max(np.abs(v)):>15.1f}%" for v in errs.values()))
+    return "\n".join(lines)
+
+
+def estimates(ds, name):
+    """The default card of ``ds`` and the truth (its ``wall_friction``), with the friction
+    of each estimate: the sensor sweep unrefined (``sweep``), the default (the sweep
+    refined by one FEM run of the card), the same data without the sensor through the
+    ejection (``residual``: the residual-state basis, column-refined) and the paper's."""
+    card = parametrise(ds, where=name)
+    without = parametrise(ds.drop_vars(["eject_sigma_r"], errors="ignore"), where=name)
+    mu = {"sweep": card.attrs["wall_friction_ejection_simple"],
+          "default": card.attrs["wall_friction"], "residual": without.attrs["wall_friction"],
+          "paper": card.attrs["wall_friction_paper"]}
+    return card, float(ds.attrs["wall_friction"]), mu
+
+
+def library(a) -> str:
+    """The bundled benchmark library: each formulation's default card against its
+    virtual-press friction (10 replicates)."""
+    from screening.data.dataset import read_dataset
+    from screening.virtual_press.library import benchmark_library_dir
+
+    lines = ["The benchmark library (screening/virtual_press/benchmark), default options",
+             f"{'formulation':<22}{'truth':>8}{'sweep':>16}{'default':>16}"
+             f"{'residual':>16}{'paper':>16}  parametrise s"]
+    errs = {"sweep": [], "default": [], "residual": [], "paper": []}
+    for p in sorted(benchmark_library_dir().glob("*.nc")):
+        t0 = time.perf_counter()
+        card, truth, mu = estimates(read_dataset(p), p.stem)
+        line = f"{p.stem:<22}{truth:>8.4f}"
+        for k, v in mu.items():
+            errs[k].append(100 * (v / truth - 1))
+            line += f"{v:>9.4f} {errs[k][-1]:>+5.1f}%"
+        lines.append(line + f"  {time.perf_counter() - t0:6.0f}")
+        print(lines[-1], flush=True)
+    lines.append(f"{'max |error|':<30}" + "".join(
+        f"{np.max(np.abs(v)):>15.1f}%" for v in errs.values()))
+    lines.append(f"{'within 10 %':<30}" + "".join(
+        f"{int(np.sum(np.abs(v) < 10)):>13d}/{len(v)}" for v in errs.values()))
     return "\n".join(lines)
 
 
@@ -143,6 +182,9 @@ def main():
         print(out[-1], flush=True)
     if "fresh" in only:
         out.append(fresh(a))
+        print(out[-1], flush=True)
+    if "library" in only:
+        out.append(library(a))
         print(out[-1], flush=True)
 
 

@@ -59,6 +59,9 @@ STATE_VARS = {
     "sigma_r_mean": ("Pa", "mean radial die-wall stress over the tablet's side in the die "
                            "(compression positive)"),
     "contact_height": ("m", "height of the tablet's side still in the die"),
+    "sigma_r_swept": ("Pa", "die-wall sensor's mean radial stress over the increment: the "
+                            "wall pressure averaged over the side that slid past the sensor "
+                            "(ejection; compression positive)"),
     "tablet_diameter": ("m", "mean diameter of the tablet's side face"),
     "max_shear": ("Pa", "largest maximum shear stress (s1 - s3) / 2 in the tablet"),
     "max_shear_r_hat": ("1", "radius / die radius where max_shear occurs"),

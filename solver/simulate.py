@@ -35,7 +35,7 @@ def simulate(tables, fill_density, press: Press = DEFAULT_PRESS,
              scene: Scene = DEFAULT_SCENE, *,
              to_density=None, to_pressure=None, to_gap=None, model=None, mesh=None,
              card=None, unload=True, eject=False, increments=None, max_wall_time=300.0,
-             wall_friction=0.0):
+             wall_friction=0.0, eject_increments=None):
     """Simulate die compaction of a card (or per-element cards) on ``press``.
 
     ``tables``: a DPCTable, or a list with ``card`` giving each FE element's table (FEM
@@ -47,7 +47,8 @@ def simulate(tables, fill_density, press: Press = DEFAULT_PRESS,
     FEM ejects it whole; the column only while it is wholly in the die (its upper face
     reaching the die top ends it); chosen automatically, a scene whose cheapest model is
     the 0-D one takes the column (the 0-D die has no wall); ``Scene(outputs="ejection")``
-    takes the FEM. Returns a result Dataset (:mod:`solver.schema`) or, for a list of
+    takes the FEM. ``eject_increments``: the column's equal ejection increments (default
+    10; the FEM chooses its own). Returns a result Dataset (:mod:`solver.schema`) or, for a list of
     targets, a list of them.
     """
     check_stages(unload=unload, eject=eject)
@@ -78,7 +79,8 @@ def simulate(tables, fill_density, press: Press = DEFAULT_PRESS,
             key = "to_density" if to_density is not None else "to_pressure"
             return [simulate(tables, fill_density, press, scene, model=model, mesh=mesh,
                              unload=unload, eject=eject, increments=increments,
-                             wall_friction=wall_friction, **{key: float(v)}) for v in targets]
+                             wall_friction=wall_friction, eject_increments=eject_increments,
+                             **{key: float(v)}) for v in targets]
     common = dict(to_density=to_density, to_pressure=to_pressure, unload=unload,
                   fill_height=press.fill_height, die_diameter=press.die_diameter,
                   punch_speed=press.punch_speed, double_ended=press.double_ended)
@@ -93,7 +95,9 @@ def simulate(tables, fill_density, press: Press = DEFAULT_PRESS,
         return compact_column(tables, float(fill_density), friction=friction,
                               increments=increments or 100, n_slices=COLUMN_SLICES,
                               sensor_height=press.sensor_height, eject=eject,
-                              die_top=press.die_top, **common)
+                              die_top=press.die_top, **common,
+                              **({} if eject_increments is None
+                                 else {"eject_increments": int(eject_increments)}))
     return compact_fem(tables, fill_density, card=card, friction=friction,
                        mesh=mesh or "standard", increments=increments or 100,
                        sensor_height=press.sensor_height, max_wall_time=max_wall_time,

@@ -33,10 +33,12 @@ def _sha(path) -> str:
                    "measured at the sensor (single-ended data), else none (friction 0, a "
                    "warning); ejection and janssen name one; paper: K from beta (biased "
                    "high).")
-@click.option("--ejection-model", type=click.Choice(["column", "simple", "fem"]),
-              default="column", show_default=True,
-              help="How the friction from the ejection force is refined: the column "
-                   "model's ejection of the card, plain Coulomb, or one FEM run (slow).")
+@click.option("--ejection-model", type=click.Choice(["auto", "column", "simple", "fem"]),
+              default="auto", show_default=True,
+              help="How the friction from the ejection force is refined: auto is one FEM "
+                   "run of the card where the data carry the die-wall sensor during "
+                   "ejection (eject_sigma_r) and the column model's ejection otherwise; "
+                   "simple is plain Coulomb.")
 @click.option("--wall-friction", type=FRICTION, default=None,
               help="Use this die-wall friction coefficient (e.g. measured single-ended) "
                    "instead of estimating it.")

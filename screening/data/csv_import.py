@@ -28,6 +28,7 @@ from screening.data.dataset import (
     FORCE_MAX,
     LENGTH_RANGE,
     RHO_M_MAX,
+    STRESS_MAX,
     TRUE_DENSITY_RANGE,
     Compaction,
     _Label,
@@ -52,6 +53,7 @@ EJECT_CSV_COLUMNS = {
     "eject_travel_mm": "eject_travel",
     "ejection_force_N": "eject_force",
 }
+EJECT_CSV_SENSOR = "radial_pressure_MPa"  # optional in eject_file: the sensor while ejecting
 MM, MG, MPA = 1e-3, 1e-6, 1e6
 
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -156,10 +158,12 @@ def read_dataset_toml(path: Path) -> DatasetFile:
         raise UserError(describe(path, exc, raw)) from None
 
 
-def read_press_csv(path: Path, columns=CSV_COLUMNS) -> tuple[dict[str, np.ndarray], int]:
-    """The five columns of one press export (or ``columns``) as float arrays in the file's
-    units, keyed by column name; empty cells are NaN, trailing empty rows dropped. Also
-    returns the line number of the first data row (for messages)."""
+def read_press_csv(path: Path, columns=CSV_COLUMNS,
+                   optional=()) -> tuple[dict[str, np.ndarray], int]:
+    """The five columns of one press export (or ``columns``, and those of ``optional``
+    that the header has) as float arrays in the file's units, keyed by column name; empty
+    cells are NaN, trailing empty rows dropped. Also returns the line number of the
+    first data row (for messages)."""
     if not path.is_file():
         raise UserError(f"{path}: no such CSV file")
     try:
@@ -176,7 +180,7 @@ def read_press_csv(path: Path, columns=CSV_COLUMNS) -> tuple[dict[str, np.ndarra
         raise UserError(f"{path}: empty CSV file")
     header = [c.strip() for c in rows[first]]
     index = {}
-    for col in columns:
+    for col in list(columns) + [c for c in optional if c in header]:
         if col not in header:
             raise UserError(f"{path}: missing column '{col}' (header: {header})")
         if header.count(col) > 1:
@@ -185,7 +189,7 @@ def read_press_csv(path: Path, columns=CSV_COLUMNS) -> tuple[dict[str, np.ndarra
     body = rows[first + 1:]
     while body and not any(c.strip() for c in body[-1]):
         body.pop()
-    out = {col: np.full(len(body), np.nan) for col in columns}
+    out = {col: np.full(len(body), np.nan) for col in index}
     for i, row in enumerate(body):
         line = first + 2 + i
         for col, j in index.items():
@@ -219,10 +223,11 @@ def _csv_labels(area: float) -> dict[str, _Label]:
 
 def _read_eject_csv(path: Path, what: str, key: str) -> dict[str, np.ndarray]:
     """The ejection curve of one compaction (columns :data:`EJECT_CSV_COLUMNS`) in SI
-    units: ``eject_travel`` (m) and ``eject_force`` (N)."""
+    units: ``eject_travel`` (m) and ``eject_force`` (N), and, where the file has the
+    column :data:`EJECT_CSV_SENSOR`, the die-wall sensor ``eject_sigma_r`` (Pa)."""
     if not path.is_file():
         raise UserError(f"{what}: no such CSV file ({path})")
-    cols, row0 = read_press_csv(path, EJECT_CSV_COLUMNS)
+    cols, row0 = read_press_csv(path, EJECT_CSV_COLUMNS, optional=(EJECT_CSV_SENSOR,))
     here = f"{path} ({key}.eject_file)"
     ok = np.isfinite(cols["eject_travel_mm"]) & np.isfinite(cols["ejection_force_N"])
     if not ok.all():
@@ -241,7 +246,20 @@ def _read_eject_csv(path: Path, what: str, key: str) -> dict[str, np.ndarray]:
         i = int(np.argmax(np.abs(force)))
         raise UserError(f"{here}: column 'ejection_force_N' = {force[i]!r} N at line "
                         f"{i + row0} is beyond {FORCE_MAX:g} N; is it in N?")
-    return {"eject_travel": travel * MM, "eject_force": force}
+    out = {"eject_travel": travel * MM, "eject_force": force}
+    if EJECT_CSV_SENSOR in cols:
+        sr = cols[EJECT_CSV_SENSOR]
+        if not np.isfinite(sr).all():
+            i = int(np.argmin(np.isfinite(sr)))
+            raise UserError(f"{here}: line {i + row0}: empty cell in column "
+                            f"'{EJECT_CSV_SENSOR}' (give the sensor on every sample or "
+                            "leave the column out)")
+        if np.abs(sr).max() * MPA >= STRESS_MAX:
+            i = int(np.argmax(np.abs(sr)))
+            raise UserError(f"{here}: column '{EJECT_CSV_SENSOR}' = {sr[i]!r} MPa at line "
+                            f"{i + row0} is beyond {STRESS_MAX / MPA:g} MPa; is it in MPa?")
+        out["eject_sigma_r"] = sr * MPA
+    return out
 
 
 def _sha256(path: Path) -> str:

@@ -14,8 +14,10 @@ end), and
   ejection force the lower punch load cell reads, on ``(tablet, replicate)``, NaN where
   not recorded) and, where the press exports it, the ejection curve ``eject_travel`` (m,
   lower punch travel since the start of ejection) and ``eject_force`` (N) on
-  ``(tablet, replicate, eject_sample)``, NaN-padded at the end; the parametrisation
-  takes the wall friction from it (:mod:`screening.parametrise.ejection`);
+  ``(tablet, replicate, eject_sample)``, NaN-padded at the end, and on the same samples,
+  where the press records it, the die-wall sensor as the tablet slides past it,
+  ``eject_sigma_r`` (Pa); the parametrisation takes the wall friction from them
+  (:mod:`screening.parametrise.ejection`);
 * optionally on ``tablet``: ``target``, the nominal target, with attribute ``target_kind``
   (``density``: in-die relative density, units 1; ``pressure``: peak punch stress, Pa;
   without ``target_kind`` the kind follows from the units);
@@ -87,8 +89,12 @@ SCALARS = tuple(TABLET_VARS)
 # optional: the ejection force per compaction and, where the press exports it, the curve
 EJECTION_VARS = {"F_ejection_max": ("N", "peak ejection force (lower punch load cell)"),
                  "eject_travel": CURVE_VARS["eject_travel"],
-                 "eject_force": CURVE_VARS["eject_force"]}
+                 "eject_force": CURVE_VARS["eject_force"],
+                 "eject_sigma_r": ("Pa", "radial stress at the die-wall sensor during "
+                                         "ejection, as the tablet slides past it "
+                                         "(compression positive)")}
 EJECTION_CURVES = ("eject_travel", "eject_force")  # on (tablet, replicate, eject_sample)
+EJECTION_SENSOR = "eject_sigma_r"  # optional, on the same samples as the curve
 UNITS.update({k: v[0] for k, v in EJECTION_VARS.items()})
 LONG_NAMES.update({k: v[1] for k, v in EJECTION_VARS.items()})
 
@@ -127,6 +133,7 @@ class Compaction:
     F_ejection_max: float = math.nan
     eject_travel: Any = None
     eject_force: Any = None
+    eject_sigma_r: Any = None
     extra: dict = field(default_factory=dict)
 
 
@@ -313,7 +320,13 @@ def _with_ejection(ds: xr.Dataset, comps, where: str) -> xr.Dataset:
                 if tr.size != f.size:
                     raise UserError(f"{where}: tablet {t}, replicate {r}: eject_travel has "
                                     f"{tr.size} samples, eject_force {f.size}")
-                curves[t, r] = (tr, f)
+                sr = None
+                if c.eject_sigma_r is not None:
+                    sr = np.asarray(c.eject_sigma_r, float).ravel()
+                    if sr.size != f.size:
+                        raise UserError(f"{where}: tablet {t}, replicate {r}: eject_sigma_r "
+                                        f"has {sr.size} samples, eject_force {f.size}")
+                curves[t, r] = (tr, f, sr)
                 if math.isnan(peak[t, r]) and np.isfinite(f).any():
                     peak[t, r] = max(float(np.nanmax(f)), 0.0)
     if not curves and not np.isfinite(peak).any():
@@ -323,13 +336,17 @@ def _with_ejection(ds: xr.Dataset, comps, where: str) -> xr.Dataset:
                                     "long_name": LONG_NAMES["F_ejection_max"]}))
     if curves:
         ne = max(v[0].size for v in curves.values())
-        arr = {k: np.full((nt, nr, ne), np.nan) for k in EJECTION_CURVES}
-        for (t, r), (tr, f) in curves.items():
+        names = EJECTION_CURVES + ((EJECTION_SENSOR,) if any(
+            v[2] is not None for v in curves.values()) else ())
+        arr = {k: np.full((nt, nr, ne), np.nan) for k in names}
+        for (t, r), (tr, f, sr) in curves.items():
             arr["eject_travel"][t, r, : tr.size] = tr
             arr["eject_force"][t, r, : f.size] = f
+            if sr is not None:
+                arr[EJECTION_SENSOR][t, r, : sr.size] = sr
         ds = ds.assign({k: (("tablet", "replicate", "eject_sample"), arr[k],
                             {"units": UNITS[k], "long_name": LONG_NAMES[k]})
-                        for k in EJECTION_CURVES})
+                        for k in names})
     return ds
 
 
@@ -565,7 +582,8 @@ def _check_ejection(ds: xr.Dataset, where: str) -> None:
     """The optional ejection variables (:data:`EJECTION_VARS`): dims, units, a peak
     force NaN or in [0, FORCE_MAX) N, curves given together, NaN only as padding."""
     dims = {"F_ejection_max": ("tablet", "replicate"),
-            **{k: ("tablet", "replicate", "eject_sample") for k in EJECTION_CURVES}}
+            **{k: ("tablet", "replicate", "eject_sample")
+               for k in EJECTION_CURVES + (EJECTION_SENSOR,)}}
     for k, want in dims.items():
         if k not in ds:
             continue
@@ -586,7 +604,11 @@ def _check_ejection(ds: xr.Dataset, where: str) -> None:
         raise UserError(f"{where}: the ejection curve needs both 'eject_travel' and "
                         "'eject_force'")
     if "eject_force" not in ds:
+        if EJECTION_SENSOR in ds:
+            raise UserError(f"{where}: variable '{EJECTION_SENSOR}' needs the ejection "
+                            "curve ('eject_travel', 'eject_force') it was sampled with")
         return
+    _check_ejection_sensor(ds, where)
     tr, f = ds["eject_travel"].values, ds["eject_force"].values
     for t in range(tr.shape[0]):
         for r in range(tr.shape[1]):
@@ -611,6 +633,26 @@ def _check_ejection(ds: xr.Dataset, where: str) -> None:
                 raise UserError(f"{here}: variable 'eject_force' reaches "
                                 f"{np.abs(f[t, r, :n]).max()!r} N, beyond {FORCE_MAX:g} N; "
                                 "forces must be in N")
+
+
+def _check_ejection_sensor(ds: xr.Dataset, where: str) -> None:
+    """The optional die-wall sensor during ejection: on the curve's samples; for each
+    compaction either not recorded (all NaN) or finite wherever its curve is; in Pa."""
+    if EJECTION_SENSOR not in ds:
+        return
+    sr, f = ds[EJECTION_SENSOR].values, ds["eject_force"].values
+    recorded = np.isfinite(sr).any(axis=-1, keepdims=True)
+    gap = recorded & np.isfinite(f) & ~np.isfinite(sr)
+    if gap.any():
+        t, r, k = (int(i[0]) for i in np.nonzero(gap))
+        raise UserError(f"{where}: tablet {t}, replicate {r}: variable '{EJECTION_SENSOR}' "
+                        f"is NaN at ejection sample {k}, where 'eject_force' is "
+                        f"{float(f[t, r, k])!r} N (record the sensor on every sample of the "
+                        "curve, or on none of that compaction's)")
+    if np.isfinite(sr).any() and np.nanmax(np.abs(sr)) >= STRESS_MAX:
+        raise UserError(f"{where}: variable '{EJECTION_SENSOR}' reaches "
+                        f"{float(np.nanmax(np.abs(sr)))!r} Pa, beyond {STRESS_MAX / 1e6:g} "
+                        "MPa; stresses must be in Pa")
 
 
 # --------------------------------------------------------------------------------------

@@ -35,6 +35,22 @@ wall friction on it.
   it relies on the card's 2-D residual field, which the parametrisation constrains
   poorly (starch: 12 % low); measured, not the default.
 
+**The sensor sweep** (the default basis where the data carry the die-wall sensor during
+ejection, ``eject_sigma_r``): as the lower punch pushes the tablet up, the fixed sensor
+reads the wall pressure of every height of the side that slides past it, from the
+height it faced at the end of unloading down to the lower face (a double-ended press's
+sensor at mid-height sweeps the lower half). Over that travel, while the tablet is wholly
+in the die and sliding (from the static peak on), the same estimate reads
+``mu = int F ds / (pi D int sigma_s h ds)`` (:func:`sweep_ratio`), with the pressure of
+half the wall instead of one point's: in a blend the point reading depends on the grain
+at the sensor (the residual-state basis misses the virtual press's friction by up to
++46 % on the library's DCPD-starch blends), the swept one on half the wall's. The push's
+Poisson rise is in both ``F`` and ``sigma_s`` (they are read together); the refinement
+divides by the column model's ratio of the same sweep estimate to its own friction
+(``kappa``: the lower half's pressure differs from the whole wall's while the push
+compresses the tablet from below). Sum over the replicates as above. The card records
+the basis (``ejection_basis``: ``sweep`` or ``residual``).
+
 The card carries the simple and the refined value (``wall_friction_ejection_simple``,
 ``wall_friction_ejection``), the per-tablet values in its report (``mu_ejection``,
 ``mu_ejection_<model>``, ``kappa_<model>``) and the iterations.
@@ -50,6 +66,7 @@ import numpy as np
 import xarray as xr
 
 from screening.cards.card import card_table
+from screening.data.dataset import EJECTION_SENSOR
 from solver.die.friction import MAX_FRICTION
 from solver.die.press import Press, Scene
 from solver.schema import STAGE_EJECT, STAGE_UNLOAD
@@ -60,11 +77,92 @@ MU_PROBE = 0.01           # smallest friction at which the column's S = F / mu i
 TOLERANCE = 1e-3          # relative change of mu that ends the fixed point
 MAX_ITERATIONS = 12
 EJECTION_MODELS = ("column", "fem", "simple")
+SLIDING_FRACTION = 0.9  # the sweep starts where the force first reaches this share of its peak
+SWEEP_END = 0.9         # ... and ends at this share of the travel to uncover the sensor or exit
+SWEEP_INCREMENTS = 100  # the column's ejection increments for its sweep
 
 
 def has_ejection(ds: xr.Dataset) -> bool:
     """Whether the data set carries a peak ejection force for some compaction."""
     return "F_ejection_max" in ds and bool(np.isfinite(ds["F_ejection_max"].values).any())
+
+
+def has_sensor_sweep(ds: xr.Dataset) -> bool:
+    """Whether the data set carries the die-wall sensor during ejection (``eject_sigma_r``)."""
+    return (EJECTION_SENSOR in ds and "eject_travel" in ds
+            and bool(np.isfinite(ds[EJECTION_SENSOR].values).any()))
+
+
+def basis(ds: xr.Dataset) -> str:
+    """``sweep`` where the data carry the sensor during ejection, else ``residual``."""
+    return "sweep" if has_sensor_sweep(ds) else "residual"
+
+
+def sweep_integrals(travel, force, sensor, height, die_diameter: float,
+                    s_end: float) -> tuple[float, float]:
+    """``(int F ds, pi D int sigma_s h ds)`` (N m, N m) of one ejection curve over the
+    sweep: from the first sample at which the force reaches :data:`SLIDING_FRACTION` of
+    its peak before ``s_end`` (m of travel: the sensor uncovered or the exit reached) to
+    ``s_end`` (trapezoids over the travel; NaN-padding dropped). ``height``: the tablet's
+    height (m), a number or per sample. NaN, NaN when fewer than 3 samples lie in it."""
+    tr, f, sr = (np.asarray(v, float) for v in (travel, force, sensor))
+    h = np.broadcast_to(np.asarray(height, float), tr.shape)
+    ok = np.isfinite(tr) & np.isfinite(f) & np.isfinite(sr) & np.isfinite(h) & (tr <= s_end)
+    tr, f, sr, h = tr[ok], f[ok], sr[ok], h[ok]
+    if tr.size < 3 or not (f.max() > 0):
+        return math.nan, math.nan
+    start = int(np.argmax(f >= SLIDING_FRACTION * f.max()))
+    tr, f, sr, h = tr[start:], f[start:], sr[start:], h[start:]
+    if tr.size < 3 or tr[-1] - tr[0] <= 0:
+        return math.nan, math.nan
+    return (float(np.trapezoid(f, tr)),
+            float(math.pi * die_diameter * np.trapezoid(sr * h, tr)))
+
+
+def sweep_end(height: float, fill_height: float, sensor_height: float,
+              double_ended: bool) -> float:
+    """The travel (m) over which the sweep holds: :data:`SWEEP_END` of the smaller of the
+    travel that uncovers the sensor (the lower face passes it: ``h / 2`` double-ended,
+    where the sensor faces mid-height; ``sensor_height`` single-ended, the lower punch
+    at 0) and the travel at which the top reaches the die top (a die filled level with
+    its top: ``(h0 - h) / 2`` double-ended, ``h0 - h`` single-ended)."""
+    cover = 0.5 * height if double_ended else sensor_height
+    exit_ = 0.5 * (fill_height - height) if double_ended else fill_height - height
+    return SWEEP_END * max(min(cover, exit_), 0.0)
+
+
+def sweep_friction(ds: xr.Dataset, per_tablet: bool = False) -> np.ndarray:
+    """The sensor-sweep estimate (module notes) per compaction on (tablet, replicate),
+    or per tablet from the replicates' sums (``sum int F ds / sum pi D int sigma_s h
+    ds`` over the replicates whose swept pressure is compressive); NaN where the data
+    have no sweep."""
+    nt, nr = ds.sizes["tablet"], ds.sizes["replicate"]
+    num, den = np.full((nt, nr), np.nan), np.full((nt, nr), np.nan)
+    if has_sensor_sweep(ds):
+        _, h_res = residual_state(ds)
+        D = float(ds.attrs["die_diameter"])
+        double = bool(int(ds.attrs.get("double_ended", 1)))
+        zs = float(ds.attrs["sensor_height"])
+        tr, F, sr = (ds[k].values for k in ("eject_travel", "eject_force", EJECTION_SENSOR))
+        gap = ds["height"].values
+        for i in range(nt):
+            for j in range(nr):
+                if not np.isfinite(h_res[i, j]):
+                    continue
+                # the fill height: the data set's, else the gap where the punches first
+                # touched the powder
+                h0 = float(ds.attrs.get("fill_height", np.nanmax(gap[i, j])))
+                num[i, j], den[i, j] = sweep_integrals(
+                    tr[i, j], F[i, j], sr[i, j], h_res[i, j], D,
+                    sweep_end(h_res[i, j], h0, zs, double))
+    if per_tablet:
+        ok = np.isfinite(num) & np.isfinite(den) & (den > 0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mu = np.where(ok, num, 0.0).sum(axis=1) / np.where(ok, den, 0.0).sum(axis=1)
+        return np.where(ok.any(axis=1) & (mu > 0) & np.isfinite(mu), mu, np.nan)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mu = num / den
+    return np.where(np.isfinite(mu) & (den > 0), mu, np.nan)
 
 
 def residual_state(ds: xr.Dataset) -> tuple[np.ndarray, np.ndarray]:
@@ -93,6 +191,15 @@ def residual_state(ds: xr.Dataset) -> tuple[np.ndarray, np.ndarray]:
 
 
 def simple_friction(ds: xr.Dataset, per_tablet: bool = False) -> np.ndarray:
+    """The unrefined estimate of the data set's :func:`basis`: the sensor sweep
+    (:func:`sweep_friction`) where the data carry it, else the residual state
+    (:func:`residual_friction`)."""
+    if has_sensor_sweep(ds):
+        return sweep_friction(ds, per_tablet)
+    return residual_friction(ds, per_tablet)
+
+
+def residual_friction(ds: xr.Dataset, per_tablet: bool = False) -> np.ndarray:
     """Coulomb's estimate ``mu = F_ej / (sigma_r,res pi D h)`` per compaction on
     (tablet, replicate), NaN where there is no ejection force or no residual radial
     stress; with ``per_tablet``, per tablet from the replicates' sums, ``sum F_ej / sum
@@ -139,50 +246,70 @@ def _press(ds: xr.Dataset, card: xr.Dataset, mass: float, mu: float) -> Press:
                  friction=float(mu))
 
 
-def _ejection_of(r: xr.Dataset) -> tuple[float, float, float]:
+def _ejection_of(r: xr.Dataset, press: Press) -> tuple[float, float, float, float]:
     """Peak ejection force (N), residual sensor stress (Pa) and height (m) after
-    unloading of one simulation (NaN when it was not ejected)."""
+    unloading of one simulation, and its sensor-sweep estimate of the friction
+    (:func:`sweep_integrals`: the FEM's ``sigma_r_swept``, the column's sensor, sampled
+    finely); NaN when it was not ejected."""
     stage = r["stage"].values
     ej = stage == STAGE_EJECT
     if not ej.any():
-        return math.nan, math.nan, math.nan
+        return math.nan, math.nan, math.nan, math.nan
     last = np.flatnonzero(stage == STAGE_UNLOAD)[-1]
+    h = float(r["height"].values[last])
+    sensor = r["sigma_r_swept"] if "sigma_r_swept" in r else r["sigma_r"]
+    zs = float(r.attrs.get("sensor_height", press.sensor_height or 0.5 * press.fill_height))
+    num, den = sweep_integrals(r["eject_travel"].values[ej], r["eject_force"].values[ej],
+                               sensor.values[ej], h, press.die_diameter,
+                               sweep_end(h, press.fill_height, zs, press.double_ended))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mu_sweep = num / den if den > 0 else math.nan
     return (float(np.nanmax(r["eject_force"].values[ej])), float(r["sigma_r"].values[last]),
-            float(r["height"].values[last]))
+            h, mu_sweep)
 
 
 def model_ejection(card: xr.Dataset, ds: xr.Dataset, rho_m_A: np.ndarray, mu: float,
-                   model: str = "column", tablets=None) -> dict[str, np.ndarray]:
+                   model: str = "column", tablets=None,
+                   basis_: str = "residual") -> dict[str, np.ndarray]:
     """The compaction and ejection of ``card`` with wall friction ``mu`` for each tablet
     of ``ds``, to its mean peak in-die density ``rho_m_A``, on the data set's press: the
     column per tablet (fill height holding the tablet's mean mass at the card's fill
     density) or one standard FEM run for all (the data set's mean mass). Returns per
     tablet the peak ejection force ``F`` (N), the residual radial stress at the sensor
-    ``sigma_r_res`` (Pa), the height ``h_res`` (m) after unloading and the amplification
-    ``kappa = F / (mu sigma_r_res pi D h_res)`` (NaN where the model stopped early)."""
+    ``sigma_r_res`` (Pa), the height ``h_res`` (m) after unloading, the model's sweep
+    estimate ``mu_sweep`` and the amplification ``kappa``: ``F / (mu sigma_r_res pi D
+    h_res)`` on the ``residual`` basis, ``mu_sweep / mu`` on the ``sweep`` basis (NaN
+    where the model stopped early)."""
     table = card_table(card)
     rho0 = float(card.attrs["fill_density"])
     mass = _tablet_mean(ds["mass"].values.astype(float))
     nt = len(rho_m_A)
     idx = [i for i in (range(nt) if tablets is None else tablets)
            if np.isfinite(rho_m_A[i]) and np.isfinite(mass[i]) and rho0 < rho_m_A[i] < 1]
-    out = {k: np.full(nt, np.nan) for k in ("F", "sigma_r_res", "h_res")}
+    keys = ("F", "sigma_r_res", "h_res", "mu_sweep")
+    out = {k: np.full(nt, np.nan) for k in keys}
     if model == "fem" and idx:
         press = _press(ds, card, float(np.nanmean(mass[idx])), mu)
         runs = simulate(table, rho0, press, Scene(outputs="ejection"),
                         to_density=[float(rho_m_A[i]) for i in idx], model="fem",
                         mesh="standard", eject=True)
         for i, r in zip(idx, runs, strict=True):
-            out["F"][i], out["sigma_r_res"][i], out["h_res"][i] = _ejection_of(r)
+            for k, v in zip(keys, _ejection_of(r, press), strict=True):
+                out[k][i] = v
     else:
         for i in idx:
-            r = simulate(table, rho0, _press(ds, card, float(mass[i]), mu),
-                         Scene(outputs="wall"), to_density=float(rho_m_A[i]),
-                         model="column", eject=True)
-            out["F"][i], out["sigma_r_res"][i], out["h_res"][i] = _ejection_of(r)
+            press = _press(ds, card, float(mass[i]), mu)
+            r = simulate(table, rho0, press, Scene(outputs="wall"),
+                         to_density=float(rho_m_A[i]), model="column", eject=True,
+                         eject_increments=SWEEP_INCREMENTS)
+            for k, v in zip(keys, _ejection_of(r, press), strict=True):
+                out[k][i] = v
     D = float(ds.attrs["die_diameter"])
     with np.errstate(invalid="ignore", divide="ignore"):
-        out["kappa"] = out["F"] / (mu * out["sigma_r_res"] * math.pi * D * out["h_res"])
+        if basis_ == "sweep":
+            out["kappa"] = out["mu_sweep"] / mu
+        else:
+            out["kappa"] = out["F"] / (mu * out["sigma_r_res"] * math.pi * D * out["h_res"])
     return out
 
 
@@ -204,7 +331,8 @@ def refine(ds: xr.Dataset, card_for: Callable[[float], xr.Dataset], mu_simple: n
     run, mu_t, probe = None, np.full(mu_simple.size, np.nan), MU_PROBE
     for _ in range(1 if model == "fem" else MAX_ITERATIONS):
         probe = max(mu, MU_PROBE)
-        run = model_ejection(card_for(mu), ds, rho_m_A, probe, model, tablets=use)
+        run = model_ejection(card_for(mu), ds, rho_m_A, probe, model, tablets=use,
+                             basis_=basis(ds))
         with np.errstate(invalid="ignore", divide="ignore"):
             mu_t = np.where(run["kappa"] > 0, mu_simple / run["kappa"], np.nan)
         if not np.isfinite(mu_t).any():

@@ -36,6 +36,7 @@ from screening.errors import UserError
 from screening.io.composition import composition_from_json
 from screening.parametrise.compaction import NOISE
 from screening.parametrise.ejection import EJECTION_MODELS, refine
+from screening.parametrise.ejection import basis as ejection_basis
 from screening.parametrise.loading_curve import loading_curves
 from screening.parametrise.table import (
     build_table,
@@ -101,7 +102,7 @@ def parametrise(ds: xr.Dataset, *, alpha: float = 0.03, where: str = "data set",
                 density: str = "hydrostatic", friction: str = "auto",
                 cap_points: str = "loading", wall_friction: float | None = None,
                 friction_correction: bool = True, name: str | None = None,
-                ejection_model: str = "column") -> xr.Dataset:
+                ejection_model: str = "auto") -> xr.Dataset:
     """Data set -> card with route ``measured`` (Eq 1-8, 13-18).
 
     ``density``: which tablet density keys the table (``hydrostatic``, the default;
@@ -110,9 +111,13 @@ def parametrise(ds: xr.Dataset, *, alpha: float = 0.03, where: str = "data set",
     have it (``F_ejection_max``), else Janssen's K measured at the sensor where the punch
     stresses carry the friction (single-ended), else none; ``ejection`` and ``janssen``
     (which falls back like ``auto``) name one; ``paper`` is K from beta (Eq 8), biased
-    high. ``ejection_model``: ``column`` (the default) refines the simple Coulomb estimate
-    from the ejection force by the column model's ejection of the card
-    (:mod:`screening.parametrise.ejection`); ``simple`` keeps it. ``wall_friction``: a
+    high. ``ejection_model``: how the estimate from the ejection force is refined
+    (:mod:`screening.parametrise.ejection`): ``fem`` by one standard FEM run of the card,
+    ``column`` by the column model's ejection, ``simple`` not at all; ``auto`` (the
+    default) is ``fem`` where the data carry the die-wall sensor during ejection (the
+    sensor-sweep basis: the correction is the 2-D wall profile's, which the column lacks;
+    a few seconds) and ``column`` otherwise. The card records the basis
+    (``ejection_basis``) and the model. ``wall_friction``: a
     known coefficient (``wall_friction_estimator = "given"``). Where the data carry no
     friction signal (double-ended, no ejection force) the card takes ``wall_friction =
     0`` without friction correction (``wall_friction_estimator = "none"``) and a
@@ -128,9 +133,11 @@ def parametrise(ds: xr.Dataset, *, alpha: float = 0.03, where: str = "data set",
     if friction not in FRICTION_CHOICES:
         raise UserError(f"{where}: friction = {friction!r}, expected one of "
                         f"{FRICTION_CHOICES}")
-    if ejection_model not in EJECTION_MODELS:
+    if ejection_model not in EJECTION_MODELS + ("auto",):
         raise UserError(f"{where}: ejection_model = {ejection_model!r}, expected one of "
-                        f"{EJECTION_MODELS}")
+                        f"{('auto',) + EJECTION_MODELS}")
+    if ejection_model == "auto":
+        ejection_model = "fem" if ejection_basis(ds) == "sweep" else "column"
     if cap_points not in CAP_POINTS:
         raise UserError(f"{where}: cap_points = {cap_points!r}, expected one of {CAP_POINTS}")
     if wall_friction is not None and not (math.isfinite(wall_friction)
@@ -167,6 +174,7 @@ def parametrise(ds: xr.Dataset, *, alpha: float = 0.03, where: str = "data set",
             warnings.warn(NOT_IDENTIFIED_MESSAGE.format(where=where), FrictionNotIdentified,
                           stacklevel=2)
     card.attrs.update(ejection_model=ejection_model if used == "ejection" else "",
+                      ejection_basis=ejection_basis(ds) if used == "ejection" else "",
                       **ejection)
     return card
 

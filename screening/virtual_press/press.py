@@ -69,8 +69,13 @@ of a die filled level with its top, over a 0.2 mm exit chamfer) with the replica
 friction. The data set records what the lower punch load cell reads: the ejection curve
 ``eject_travel``, ``eject_force`` (with 1 um and 1 N noise) and its peak
 ``F_ejection_max`` (:data:`screening.data.dataset.EJECTION_VARS`; 0 where the noisy curve
-of a tablet that slides out freely stays below 0). The ejection noise
-comes from its own random stream (:data:`EJECT_STREAM`), and the ejection neither
+of a tablet that slides out freely stays below 0), and what the die-wall sensor reads
+while the tablet slides past it, ``eject_sigma_r`` (the FEM's ``sigma_r_swept``: the
+wall pressure averaged over the side that passed the sensor in each increment, with the
+compaction's radial noise; 0 once the tablet's lower face has passed the sensor). The
+ejection noise comes from its own random streams (:data:`EJECT_STREAM`, and
+:data:`SENSOR_STREAM` for the sensor, so that adding the sensor changed no force), and
+the ejection neither
 changes the compaction curves nor the out-of-die tablet (still from the unloaded state,
 below): a data set pressed with ``eject=False`` has the same values bit for bit, less the
 ejection. An ejection the FEM stops early (a brittle tablet failing in shear as it leaves
@@ -110,7 +115,14 @@ import numpy as np
 import xarray as xr
 
 from screening import __version__
-from screening.data.dataset import CURVES, EJECTION_CURVES, LONG_NAMES, TABLET_VARS, UNITS
+from screening.data.dataset import (
+    CURVES,
+    EJECTION_CURVES,
+    EJECTION_SENSOR,
+    LONG_NAMES,
+    TABLET_VARS,
+    UNITS,
+)
 from screening.errors import UserError
 from screening.io.netcdf import stamp
 from screening.virtual_press.blend import (
@@ -148,6 +160,7 @@ MASS_NOISE = 1e-7  # kg
 DIMENSION_NOISE = 5e-6  # m
 CRUSH_SCATTER = 0.05
 EJECT_STREAM = 1  # the ejection noise: its own stream, keyed (seed, composition, 1)
+SENSOR_STREAM = 2  # the die-wall sensor's noise during ejection: (seed, composition, 2)
 CRUSHED_PER_TEST = 3
 MAX_ATTEMPTS = 4  # fills drawn per replicate before a failed FE run is kept
 PILOT_MESH = "coarse"  # the pilot only plans the targets
@@ -388,10 +401,12 @@ def press_formulation(
         targets, plan = np.sort(np.asarray(targets, float)), {"targets": "given"}
     rng = np.random.default_rng([int(seed), zlib.crc32(name.encode())])
     rng_eject = np.random.default_rng([int(seed), zlib.crc32(name.encode()), EJECT_STREAM])
+    rng_sensor = np.random.default_rng([int(seed), zlib.crc32(name.encode()), SENSOR_STREAM])
     run = _press_replicates(bl, targets, int(replicates), rng, mesh=mesh,
                             assignment=assignment, hardness=hardness_scatter, friction=mu,
                             noise=1.0 if noise else 0.0, max_wall_time=max_wall_time,
-                            double_ended=double_ended, eject=eject, rng_eject=rng_eject)
+                            double_ended=double_ended, eject=eject, rng_eject=rng_eject,
+                            rng_sensor=rng_sensor)
     ds = _as_dataset(run, targets)
     provenance = {
         "built_by": "screening.virtual_press.press.press_formulation",
@@ -417,7 +432,8 @@ def press_formulation(
         "fem_status": run["status"].tolist(),
         **({"eject_status": run["eject_status"].tolist(),
             "eject_noise": {"force_N": FORCE_NOISE * (1.0 if noise else 0.0),
-                            "travel_m": GAP_NOISE * (1.0 if noise else 0.0)}}
+                            "travel_m": GAP_NOISE * (1.0 if noise else 0.0),
+                            "radial_Pa": RADIAL_NOISE * (1.0 if noise else 0.0)}}
            if eject else {}),
         "crushing": run["crushing"],
         "wall_time_s": _time.perf_counter() - t_start,
@@ -454,7 +470,7 @@ def press_formulation(
 
 def _press_replicates(bl: Blend, targets, nrep: int, rng, *, mesh, assignment, hardness,
                       friction, noise, max_wall_time, double_ended, eject=False,
-                      rng_eject=None) -> dict:
+                      rng_eject=None, rng_sensor=None) -> dict:
     """Press every replicate (a new fill each, redrawn up to ``MAX_ATTEMPTS`` times when
     the FEM cannot press it), record the noisy curves, the out-of-die tablets and the
     crushing forces (and, with ``eject``, the ejection curves from ``rng_eject``). Returns
@@ -492,8 +508,10 @@ def _press_replicates(bl: Blend, targets, nrep: int, rng, *, mesh, assignment, h
                 m = ej.sizes["step"]
                 f = ej["eject_force"].values + noise * FORCE_NOISE * rng_eject.standard_normal(m)
                 tr = ej["eject_travel"].values + noise * GAP_NOISE * rng_eject.standard_normal(m)
+                sr = (ej["sigma_r_swept"].values
+                      + noise * RADIAL_NOISE * rng_sensor.standard_normal(m))
                 if _ejection_peak(ej, float(r["height"].values[-1]), h0, double_ended):
-                    eject_curves[i, j] = (tr, f)
+                    eject_curves[i, j] = (tr, f, sr)
                     eject_peak[i, j] = max(float(f.max()), 0.0)  # a load cell's peak
             n = r.sizes["step"]
             gap = r["height"].values + noise * GAP_NOISE * rng.standard_normal(n)
@@ -601,10 +619,12 @@ def _ejection_arrays(eject: dict, nt: int, nrep: int) -> dict:
                               attrs("F_ejection_max"))}
     curves = eject["curves"]
     ne = max((c[0].size for c in curves.values()), default=1)
-    arr = {k: np.full((nt, nrep, ne), np.nan) for k in EJECTION_CURVES}
-    for (i, j), (tr, f) in curves.items():
+    names = EJECTION_CURVES + (EJECTION_SENSOR,)
+    arr = {k: np.full((nt, nrep, ne), np.nan) for k in names}
+    for (i, j), (tr, f, sr) in curves.items():
         arr["eject_travel"][i, j, : tr.size] = tr
         arr["eject_force"][i, j, : f.size] = f
+        arr[EJECTION_SENSOR][i, j, : sr.size] = sr
     dims = ("tablet", "replicate", "eject_sample")
-    out.update({k: (dims, arr[k], attrs(k)) for k in EJECTION_CURVES})
+    out.update({k: (dims, arr[k], attrs(k)) for k in names})
     return out

@@ -71,6 +71,7 @@ RELEASE_STEPS = 4        # increments over which a released reaction goes to zer
 DIE_EXIT = 0.2e-3        # m: default release length, a die-exit chamfer of 0.2 mm
 MAX_INCREMENTS = 5000    # push increments before the stage gives up
 MAX_CONTACT_PASSES = 8   # unilateral-contact re-solves of one increment
+SWEEP_POINTS = 32        # points of the side that slid past the sensor in one increment
 IN, BAND, OUT, SEPARATED = 0, 1, 2, 3
 # the first Newton iterate of a push increment (docs/notes/ejection.md, "Speed"): while
 # every wall node is inside the die the previous increment scaled (the tablet slides, and
@@ -277,6 +278,7 @@ class Ejection:
         zt = z.max()
         sensor = float(np.interp(self.z_sensor, z, pressure)) if zb <= self.z_sensor <= zt \
             else 0.0
+        swept = self._swept_sensor(z, pressure, zb, zt)
         contact = float(np.clip(self.z_top - zb, 0.0, zt - zb))
         mean_r = float(N.sum() / (TWO_PI * m.radius * trib[touching].sum())) \
             if touching.any() else 0.0
@@ -286,9 +288,28 @@ class Ejection:
                           float(st.wall_force.sum()), float(np.abs(st.wall_force).sum()),
                           mean_r, 2))
         ex = {"eject_travel": zb - self.z_bottom0, "eject_force": force,
-              "contact_height": contact, "tablet_diameter": diameter}
+              "contact_height": contact, "tablet_diameter": diameter,
+              "sigma_r_swept": swept}
         ex.update(stress_extremes(m, st, self.solver.status, zb, h))
         self.extra.append(ex)
+
+    def _swept_sensor(self, z, pressure, zb, zt) -> float:
+        """The die-wall sensor's mean reading over the increment just solved (Pa): the
+        wall pressure averaged over the part of the tablet's side that slid past the
+        sensor, ``z_sensor <= z <= z_sensor + ds`` with ``ds`` the punch travel of the
+        increment (zero outside the tablet). The tablet slides nearly rigidly within an
+        increment, so this is what a sensor sampled much faster than the increments
+        would read on average; integrated over the travel it gives the wall pressure
+        over the side that passed the sensor, however coarse the increments
+        (:mod:`screening.parametrise.ejection`, the ``sweep`` estimator)."""
+        ds = zb - getattr(self, "_zb_last", zb)
+        self._zb_last = zb
+        zs = self.z_sensor
+        if ds <= 0.0:
+            return float(np.interp(zs, z, pressure)) if zb <= zs <= zt else 0.0
+        zq = zs + ds * (np.arange(SWEEP_POINTS) + 0.5) / SWEEP_POINTS
+        inside = (zq >= zb) & (zq <= zt)
+        return float(np.where(inside, np.interp(zq, z, pressure), 0.0).mean())
 
     # ------------------------------------------------------------------ sub-stages
     def release(self, dofs, keep=(), n_steps=RELEASE_STEPS, t_end=np.inf) -> str:

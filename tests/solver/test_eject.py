@@ -10,6 +10,7 @@ from screening.cards.mcc_ph102 import mcc_ph102_table
 from solver.die.press import Press, Scene, choose_fidelity
 from solver.errors import ParameterError
 from solver.fem import compact_fem
+from solver.fem.eject import SWEEP_POINTS
 from solver.fem.newton import NEWTON_TOL
 from solver.fem.risk import risk_readout
 from solver.material.dpc import DPCTable
@@ -267,3 +268,30 @@ def test_simulate_ejects_with_the_model_that_can():
         simulate(MCC, 0.3, press, to_pressure=100e6, eject=True, model="point")
     with pytest.raises(ParameterError, match="die_top"):
         Press(die_top=-1e-3)
+
+
+def test_the_swept_sensor_integrates_the_wall_pressure_of_the_side_that_passed_it():
+    """``sigma_r_swept`` integrated over the travel is the wall pressure over the side that
+    slid past the sensor, however large the increments. Frictionless compaction and
+    ejection: the tablet slides out freely with its uniform residual radial stress
+    sigma_r, so the sensor at z_s (the single-ended FEM's default, a quarter of the fill
+    height above the lower punch) reads sigma_r until the lower face passes it:
+    ``int sigma_r_swept ds = sigma_r z_s`` (to the midpoint rule of the increment that
+    uncovers it), while the reading at the increments' ends misses the part of the
+    uncovering increment that was still covered."""
+    r = _eject(friction=0.0, eject_friction=0.0)
+    assert r.attrs["status"] == "ok"
+    ej, un = _stages(r)
+    sr = float(r.sigma_r_mean.values[un])
+    zs = 0.25 * 10e-3
+    travel, swept = r.eject_travel.values[ej], r.sigma_r_swept.values[ej]
+    ds = np.diff(travel)
+    cover = np.flatnonzero(travel >= zs)[0]  # the increment at whose end it is uncovered
+    assert ds[cover - 1] > 0.2 * zs  # a coarse increment: half a millimetre or more
+    np.testing.assert_allclose(swept[1:cover], sr, rtol=1e-6)
+    got = np.sum(swept[1:] * ds)
+    # the midpoint rule's error: at most half a point spacing of the uncovering increment
+    half_point = 0.5 * ds[cover - 1] / SWEEP_POINTS
+    assert got == pytest.approx(sr * zs, abs=sr * half_point)
+    point = np.sum(r.sigma_r.values[ej][1:] * ds)
+    assert point < 0.9 * sr * zs

@@ -38,7 +38,8 @@ def test_peak_and_curve_are_optional_and_written():
     assert ds["eject_force"].dims == ("tablet", "replicate", "eject_sample")
     assert np.isnan(ds["eject_force"].values[0, 1]).all()
     for k, (units, _) in EJECTION_VARS.items():
-        assert ds[k].attrs["units"] == units
+        if k != "eject_sigma_r":  # the sensor through the ejection: below
+            assert ds[k].attrs["units"] == units
     without = make_dataset([[curve(12, 50e6)]], **ATTRS)
     assert not set(EJECTION_VARS) & set(without.data_vars)
 
@@ -146,3 +147,49 @@ def test_float32_curves_keep_time_strictly_increasing(tmp_path):
     back = read_dataset(write_dataset(ds, tmp_path / "t.nc", float32_curves=True))
     np.testing.assert_array_equal(back["time"].values[0, 0], c["time"])
     assert back["sigma_top"].encoding["dtype"] == np.float32
+
+
+def test_the_sensor_through_the_ejection_is_optional_and_checked(tmp_path):
+    """``eject_sigma_r`` (the die-wall sensor as the tablet slides past it) rides on the
+    curve's samples: written and read back, NaN only where the curve is padding, never
+    without the curve."""
+    with_sensor = {**ejected(), "eject_sigma_r": np.linspace(20e6, 0.0, 9)}
+    ds = make_dataset([[with_sensor, ejected(11)]], **ATTRS)
+    assert ds["eject_sigma_r"].dims == ("tablet", "replicate", "eject_sample")
+    assert ds["eject_sigma_r"].attrs["units"] == "Pa"
+    assert np.isnan(ds["eject_sigma_r"].values[0, 1]).all()  # recorded on one compaction
+    back = read_dataset(write_dataset(ds, tmp_path / "s.nc", float32_curves=True))
+    np.testing.assert_allclose(back["eject_sigma_r"].values[0, 0],
+                               with_sensor["eject_sigma_r"], rtol=1e-6)
+    assert "eject_sigma_r" not in make_dataset([[ejected()]], **ATTRS)
+    with pytest.raises(UserError, match="eject_sigma_r has 3 samples, eject_force 9"):
+        make_dataset([[{**ejected(), "eject_sigma_r": [1.0, 2.0, 3.0]}]], **ATTRS)
+    bad = make_dataset([[with_sensor]], **ATTRS).copy(deep=True)
+    bad["eject_sigma_r"][0, 0, 4] = np.nan
+    with pytest.raises(UserError, match="'eject_sigma_r' is NaN at ejection sample 4"):
+        validate_dataset(bad, "x.nc")
+    bad = make_dataset([[with_sensor]], **ATTRS).copy(deep=True)
+    bad["eject_sigma_r"][0, 0, 0] = 5e9
+    with pytest.raises(UserError, match="stresses must be in Pa"):
+        validate_dataset(bad, "x.nc")
+    with pytest.raises(UserError, match="needs the ejection curve"):
+        validate_dataset(make_dataset([[with_sensor]], **ATTRS).drop_vars(
+            ["eject_travel", "eject_force"]), "x.nc")
+
+
+def test_import_of_the_sensor_through_the_ejection(example):
+    add_ejection(example)
+    p = example / "t1_r1_eject.csv"
+    rows = p.read_text().splitlines()
+    sensor = ["radial_pressure_MPa", "21.0", "22.5", "22.0", "20.0", "0.0"]
+    p.write_text("\n".join(f"{r},{s}" for r, s in zip(rows, sensor, strict=True)) + "\n")
+    ds = import_csv(example)
+    np.testing.assert_allclose(ds["eject_sigma_r"].values[0, 0],
+                               [21e6, 22.5e6, 22e6, 20e6, 0.0])
+    validate_dataset(ds)
+    p.write_text(p.read_text().replace(",22.5\n", ",\n"))
+    with pytest.raises(UserError, match="line 3: empty cell in column 'radial_pressure_MPa'"):
+        import_csv(example)
+    p.write_text(p.read_text().replace("0.05,180.2,2.95,\n", "0.05,180.2,2.95,22e6\n"))
+    with pytest.raises(UserError, match="is it in MPa"):
+        import_csv(example)

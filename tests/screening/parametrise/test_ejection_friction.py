@@ -12,7 +12,12 @@ import pytest
 from screening.cards.mcc_ph102 import MCC_TRUE_DENSITY, mcc_ph102_table
 from screening.errors import UserError
 from screening.parametrise import FrictionNotIdentified, parametrise, parametrise_report
-from screening.parametrise.ejection import residual_state, simple_friction
+from screening.parametrise.ejection import (
+    residual_state,
+    simple_friction,
+    sweep_end,
+    sweep_integrals,
+)
 from tests.screening.parametrise.test_parametrise import D_DIE, TARGETS, dataset, with_alpha
 
 TOL = {"E": 0.01, "nu": 0.01, "d": 0.01, "beta": 0.01, "pb": 0.01, "R": 0.05}
@@ -98,6 +103,47 @@ def test_column_refinement_recovers_a_known_friction():
                                                        rep["kappa_column"])
     simple_card = parametrise(ds, ejection_model="simple")
     assert simple_card.attrs["wall_friction"] == pytest.approx(simple)
+
+
+def test_the_sweep_integrals_of_a_steady_slide():
+    """A force that builds up (static) and then slides at ``mu p pi D h`` while the sensor
+    reads p: the sweep starts where the force reaches 90 % of its peak and ends at
+    ``s_end``, and its ratio is mu; samples beyond ``s_end`` (an exit, an uncovered sensor)
+    do not count."""
+    mu, p, h = 0.2, 40e6, 4e-3
+    tr = np.linspace(0.0, 3e-3, 61)
+    slide = mu * p * math.pi * D_DIE * h
+    f = np.where(tr < 0.2e-3, slide * tr / 0.2e-3, slide)
+    sr = np.where(tr < 2e-3, p, 0.0)  # uncovered at 2 mm
+    num, den = sweep_integrals(tr, f, sr, h, D_DIE, 1.8e-3)
+    assert num / den == pytest.approx(mu, rel=1e-12)
+    num, den = sweep_integrals(tr, f, sr, h, D_DIE, 2.9e-3)  # past the uncovering
+    assert num / den > 1.3 * mu
+    assert all(np.isnan(sweep_integrals(tr[:2], f[:2], sr[:2], h, D_DIE, 1e-3)))
+    # the window: half the tablet's height double-ended (the sensor at mid-height), the
+    # sensor's height single-ended, never past the exit
+    assert sweep_end(4e-3, 10e-3, 5e-3, True) == pytest.approx(0.9 * 2e-3)
+    assert sweep_end(4e-3, 10e-3, 1.5e-3, False) == pytest.approx(0.9 * 1.5e-3)
+    assert sweep_end(8e-3, 10e-3, 5e-3, True) == pytest.approx(0.9 * 1e-3)
+
+
+def test_the_sensor_sweep_recovers_a_known_friction():
+    """Double-ended FE data with mu = 0.2, their ejection curves and the die-wall sensor
+    through the ejection: the default reads the sweep and refines it by one FEM run of
+    the card; within 3 % of the truth, and closer than the residual-state estimate of the
+    same data without the sensor."""
+    table = with_alpha(mcc_ph102_table())
+    ds, _ = dataset(table, 0.30, [0.65, 0.75, 0.85], true_density=MCC_TRUE_DENSITY,
+                    model="fem", friction=0.2, mesh=(6, 6), eject=True, sweep=True)
+    card = parametrise(ds)
+    assert card.attrs["ejection_basis"] == "sweep" and card.attrs["ejection_model"] == "fem"
+    without = parametrise(ds.drop_vars(["eject_sigma_r"]))
+    assert without.attrs["ejection_basis"] == "residual"
+    mu, old = card.attrs["wall_friction"], without.attrs["wall_friction"]
+    print(f"sweep {card.attrs['wall_friction_ejection_simple']:.4f} -> {mu:.4f}, "
+          f"residual {without.attrs['wall_friction_ejection_simple']:.4f} -> {old:.4f}")
+    assert abs(mu / 0.2 - 1) < 0.03
+    assert abs(mu / 0.2 - 1) < abs(old / 0.2 - 1)
 
 
 def test_no_friction_signal_warns_once_and_leaves_the_cap_alone(frictionless):

@@ -22,9 +22,10 @@ TARGETS = [0.6, 0.65, 0.7, 0.75, 0.8, 0.85, 0.9]
 
 def dataset(table, fill, targets, *, true_density, model="point", replicates=2,
             fill_height=10e-3, friction=0.0, double_ended=True, sensor_height=None,
-            mesh=(8, 16), eject=False):
+            mesh=(8, 16), eject=False, sweep=False):
     """A noise-free data set (docs/design.md 5.2) from the 0-D model or the FEM (with
-    ``eject``: and the FE peak ejection force of each tablet, ``F_ejection_max``).
+    ``eject``: and the FE peak ejection force of each tablet, ``F_ejection_max``; with
+    ``sweep`` also the ejection curves with the die-wall sensor, ``eject_sigma_r``).
 
     Crushing forces from the true d and beta at the plastic density at A (inverse of
     Eq 3-6; replicate 0 crushed diametrally, the others axially); out-of-die diameter =
@@ -47,6 +48,9 @@ def dataset(table, fill, targets, *, true_density, model="point", replicates=2,
         if eject:
             ejected = [float(np.nanmax(r.eject_force.values[r.stage.values == 2]))
                        for r in runs]
+            curves = [{k: r[v].values[r.stage.values == 2] for k, v in (
+                ("eject_travel", "eject_travel"), ("eject_force", "eject_force"),
+                ("eject_sigma_r", "sigma_r_swept"))} for r in runs]
             runs = [r.isel(step=r.stage.values < 2).sel(field_stage=["load", "unload"])
                     for r in runs]
         rho_A = rho_end = [float(r.rho.isel(field_stage=-1).mean()) for r in runs]
@@ -80,6 +84,16 @@ def dataset(table, fill, targets, *, true_density, model="point", replicates=2,
         ds["F_ejection_max"] = (("tablet", "replicate"),
                                 np.repeat(np.array(ejected)[:, None], replicates, axis=1),
                                 {"units": "N"})
+    if eject and sweep:
+        ne = max(c["eject_travel"].size for c in curves)
+        for k in curves[0]:
+            a = np.full((nt, replicates, ne), np.nan)
+            for i, c in enumerate(curves):
+                a[i, :, : c[k].size] = c[k]
+            ds[k] = (("tablet", "replicate", "eject_sample"), a,
+                     {"units": "m" if k == "eject_travel" else "N" if k == "eject_force"
+                      else "Pa"})
+        ds.attrs["fill_height"] = float(fill_height)
     return ds, np.array(rho_A)
 
 

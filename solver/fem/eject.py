@@ -34,7 +34,10 @@ Sub-stages, each of converged increments recorded with stage ``eject``:
    at ``u_r = 0``. The tablet's axial position is held by the lower punch (prescribed
    ``u_z`` of the bottom face), radially by the axis; the top is free. Newton starts
    each increment from the previous one scaled while the tablet is wholly in the die,
-   and from a rigid translation once a node is released (:data:`SCALED_GUESS`).
+   and from a rigid translation once a node is released (:data:`SCALED_GUESS`). The push
+   stops with a status when the halved increment falls below ``1e-7 l`` or when
+   :data:`STALL_ATTEMPTS` solves have not advanced it by ``STALL_TRAVEL l`` (a limit
+   point: the tablet yields through on the shear line and no equilibrium lies further on).
 3. *free*: once the lower face is at the die top, the bottom face's reactions except
    that of the axis node (which pins the rigid-body translation) are ramped to zero:
    the tablet is free; its fields are the ``eject`` field stage.
@@ -70,6 +73,16 @@ from .risk import stress_extremes
 RELEASE_STEPS = 4        # increments over which a released reaction goes to zero
 DIE_EXIT = 0.2e-3        # m: default release length, a die-exit chamfer of 0.2 mm
 MAX_INCREMENTS = 5000    # push increments before the stage gives up
+# a push that has not advanced STALL_TRAVEL * l in STALL_ATTEMPTS increment solves
+# (accepted or not) has stalled at a limit point: the tablet has no equilibrium further on
+# and the stage stops as when the halved increment falls below 1e-7 l. Found on the
+# ternary example's MCC67-DCPD33 at rho_m 0.7 (docs/notes/ejection.md, "The stall"): at
+# 6.684 mm of travel 95 % of the tablet is on the shear line, Newton's residual cycles
+# just above its tolerance, increments of about 1e-9 m converge in 2 iterations only
+# because the first iterate is already within it, their doubles fail, and 8497 solves
+# (4926 accepted) gained 6 um until MAX_INCREMENTS, 68 of the level's 88 s. 0 disables.
+STALL_TRAVEL = 1e-3
+STALL_ATTEMPTS = 100
 MAX_CONTACT_PASSES = 8   # unilateral-contact re-solves of one increment
 IN, BAND, OUT, SEPARATED = 0, 1, 2, 3
 # the first Newton iterate of a push increment (docs/notes/ejection.md, "Speed"): while
@@ -408,12 +421,21 @@ class Ejection:
         du_max = 4 * self.ell
         du = min(0.5 * s.slip_length, du_max)
         s.last_dtop = 0.0
+        mark, attempts = self.z_bottom(s.state), 0  # the stall rule's last progress
+        last = ""
         while True:
             left = self.z_top - self.z_bottom(s.state)
             if left <= 1e-9 * self.ell:
                 return "ok"
             if self.increments > MAX_INCREMENTS:
                 return "ejection: too many increments"
+            if self.z_bottom(s.state) - mark >= STALL_TRAVEL * self.ell:
+                mark, attempts = self.z_bottom(s.state), 0
+            if STALL_ATTEMPTS and attempts >= STALL_ATTEMPTS:
+                return self._stopped(
+                    f"no progress: {attempts} increment solves advanced less than "
+                    f"{STALL_TRAVEL * self.ell:.2e} m (a limit point; the last: {last})")
+            attempts += 1
             if _time.perf_counter() > t_end:
                 return "wall-clock budget exceeded during ejection"
             d = min(du, left)
@@ -426,22 +448,12 @@ class Ejection:
                 d = left
             new, info = self._solve(d)
             if new is None:
+                last = info
                 du = 0.5 * d
                 if du < 1e-7 * self.ell:
-                    where = f"ejection stopped at {self.z_bottom(s.state) - self.z_bottom0:.3e}" \
-                            " m of travel"
-                    # the largest fraction on the shear line since the exit began (the
-                    # last converged state may have unloaded elastically)
-                    rows = self.extra[-1:] if self.exit_row is None else \
-                        self.extra[self.exit_row:]
-                    yielding = max(e["shear_yield_fraction"] for e in rows)
-                    if yielding > 0:
-                        # dilatancy on the shear line lowers the density and with it the
-                        # cohesion d(rho): the tablet softens and fails
-                        where += (f", up to {100 * yielding:.1f} % of the tablet yielding on "
-                                  "the shear line: the tablet fails in shear as it leaves the die")
-                    return f"{where}: {info}"
+                    return self._stopped(info)
                 continue
+            last = f"converged in {info} iterations"
             touching = self.mode == IN
             self.n_rel[touching] = new.wall_normal[touching]
             s.accept(new, d)
@@ -452,6 +464,21 @@ class Ejection:
                 self.exit_row = len(self.extra) - 1
             if info <= EASY_ITERATIONS:
                 du = min(2 * d, du_max)
+
+    def _stopped(self, info: str) -> str:
+        """The status of a push that found no equilibrium further on (``info``: why)."""
+        s = self.solver
+        where = f"ejection stopped at {self.z_bottom(s.state) - self.z_bottom0:.3e} m of travel"
+        # the largest fraction on the shear line since the exit began (the last converged
+        # state may have unloaded elastically)
+        rows = self.extra[-1:] if self.exit_row is None else self.extra[self.exit_row:]
+        yielding = max(e["shear_yield_fraction"] for e in rows)
+        if yielding > 0:
+            # dilatancy on the shear line lowers the density and with it the cohesion
+            # d(rho): the tablet softens and fails
+            where += (f", up to {100 * yielding:.1f} % of the tablet yielding on the shear "
+                      "line: the tablet fails in shear as it leaves the die")
+        return f"{where}: {info}"
 
     def section_forces(self) -> tuple[float, float]:
         """Self-equilibrium of the state: the largest net axial force (N) across an

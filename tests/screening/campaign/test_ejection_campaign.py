@@ -210,3 +210,31 @@ def test_the_report_maps_the_readout(cubes):
     # a cube without ejection: no ejection section
     plain = build_report(cube.drop_vars([*EJECT_VARS, "eject_status"]))
     assert not [f for f in plain.figures if f.section == "Ejection"]
+
+
+def test_an_ejection_at_a_limit_point_stops_instead_of_creeping():
+    """The ternary example's MCC67-DCPD33 at rho_m 0.7 (standard FEM, the worker's route
+    and press): the push reaches a limit point at 6.68 mm, where nearly the whole tablet
+    is on the shear line and Newton converges only increments of ~1e-9 m. Before the
+    stall rule (solver.fem.eject.STALL_ATTEMPTS) it crept 6 um in 8497 solves to the
+    5000-increment cap (88 s); now it stops there with the shear diagnosis, having given
+    its peak ejection force (docs/notes/ejection.md, "The stall")."""
+    from screening.campaign.load import examples
+    from screening.campaign.routes import build_card
+
+    c = load_campaign(examples()["ternary-ejection"])
+    task = next(s.task for s in plan(c, workers=1).samples
+                if s.label == "MCC=0.6667,DCPD=0.3333")
+    card = build_card(task.route, c.cards, task.components, task.point)
+    rho0 = float(card.attrs["fill_density"])
+    press = PressSpec(**task.press).to_press(float(card.attrs["true_density"]), rho0)
+    r = simulate(card_table(card), rho0, press, Scene(), model=task.model, mesh=task.mesh,
+                 eject=True, to_density=0.7, max_wall_time=120.0,
+                 wall_friction=float(card.attrs["wall_friction"]))
+    status = r.attrs["status"]
+    assert status.startswith("ejection stopped at 6.6"), status
+    assert "fails in shear as it leaves the die: no progress" in status
+    assert r.attrs["eject_increments"] < 500
+    risk = risk_readout(r, card_table(card))
+    assert float(risk.peak_eject_force) == pytest.approx(535.4, rel=2e-3)  # as before
+    assert float(risk.shear_yield_fraction_eject) > 0.5

@@ -2,11 +2,14 @@
 split between stress update + assembly and linear solve (one core, after warm-up).
 
     python benchmarks/bench_simulation.py [--friction MU] [--single-ended] [--eject-only]
+    python benchmarks/bench_simulation.py --eject-fidelity [--levels column,coarse,...]
 
 Also prints the trade table (L1 of the curve and error of the q field after unloading,
 against the fine FEM) and the mesh-convergence sequence of the curve L1, and the cost of
 the ejection stage: load + unload against load + unload + eject per FEM mesh, with the
-peak ejection force (``--eject-only`` prints that table alone).
+peak ejection force (``--eject-only`` prints that table alone). ``--eject-fidelity``
+prints the trade table with the ejection (``tabletscreen fidelity --eject``: every level
+that can ejects; the ejection read-out's errors against the finest FEM) alone.
 """
 
 from __future__ import annotations
@@ -18,7 +21,13 @@ import numpy as np
 
 from screening.cards.mcc_ph102 import mcc_ph102_table
 from screening.data.l1 import l1_curves
-from screening.simulation.fidelity import fidelity_table, format_table
+from screening.simulation.fidelity import (
+    LEVELS,
+    fidelity_table,
+    format_eject_table,
+    format_table,
+    parse_levels,
+)
 from solver.die.press import Press
 from solver.fem import compact_fem
 
@@ -30,11 +39,22 @@ def main():
     ap.add_argument("--pressure", type=float, default=150.0, help="MPa")
     ap.add_argument("--eject-only", action="store_true")
     ap.add_argument("--eject-meshes", default="coarse,standard,fine,finest")
+    ap.add_argument("--eject-fidelity", action="store_true")
+    ap.add_argument("--levels", default=None, help="with --eject-fidelity, as fidelity's")
     a = ap.parse_args()
     table = mcc_ph102_table()
     press = Press(friction=a.friction, double_ended=not a.single_ended)
     print(f"MCC PH-102, {a.pressure:g} MPa, friction {a.friction}, "
           f"{'single' if a.single_ended else 'double'}-ended\n")
+    if a.eject_fidelity:
+        with open("/proc/loadavg") as fh:
+            print(f"load average: {fh.read().split()[:3]}")
+        levels = LEVELS if a.levels is None else parse_levels(a.levels)
+        ds = fidelity_table(table, 0.3, press, to_pressure=a.pressure * 1e6, levels=levels,
+                            eject=True)
+        print(format_table(ds))
+        print(format_eject_table(ds))
+        return
     if not a.eject_only:
         curves(table, press, a)
     eject_cost(table, a)

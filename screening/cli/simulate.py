@@ -86,19 +86,32 @@ def simulate(card, model, mesh, press_file, friction, single_ended, to_density, 
 @click.option("--single-ended", is_flag=True, help="Only the upper punch moves.")
 @click.option("--to-pressure", type=MPA_PRESSURE, default=150.0, show_default=True,
               help="Peak punch pressure, MPa (0 < p <= 2000).")
+@click.option("--eject", is_flag=True,
+              help="Eject after unloading at every level that can (column: while the tablet "
+                   "is wholly in the die; FEM: the exit and the free tablet; the point "
+                   "model cannot) and add the ejection read-out's errors against the finest "
+                   "FEM.")
+@click.option("--levels", default=None,
+              help="Comma-separated levels, the last the reference: point, column, coarse, "
+                   "standard, fine or an FEM mesh NRxNZ (default: point,column,coarse,"
+                   "standard,fine).")
 @click.option("-o", "--output", type=click.Path(dir_okay=False), default=None,
               help="Write the table as netCDF.")
 @_user_errors
-def fidelity(card, press_file, friction, single_ended, to_pressure, output):
+def fidelity(card, press_file, friction, single_ended, to_pressure, eject, levels, output):
     """Run every fidelity level on the same press and print the speed/accuracy trade."""
     if output:
         refuse_overwrite(output, [card, press_file])
+    from screening.simulation.fidelity import LEVELS, check_levels, parse_levels
+
+    levels = LEVELS if levels is None else parse_levels(levels)
+    check_levels(levels, eject)
     from dataclasses import replace
 
     from screening.cards.card import card_table, read_card
     from screening.io.netcdf import stamp, write_atomic
     from screening.io.press_file import read_press
-    from screening.simulation.fidelity import LEVELS, fidelity_table, format_table
+    from screening.simulation.fidelity import fidelity_table, format_eject_table, format_table
     from solver.die.press import Press
 
     c = read_card(card)
@@ -109,10 +122,12 @@ def fidelity(card, press_file, friction, single_ended, to_pressure, output):
         press = replace(press, double_ended=False)
     if friction is not None:
         press = replace(press, friction=friction)
-    with click.progressbar(length=len(LEVELS), label="fidelity levels", file=sys.stderr) as bar:
+    with click.progressbar(length=len(levels), label="fidelity levels", file=sys.stderr) as bar:
         ds = fidelity_table(card_table(c, card), rho0, press, to_pressure=to_pressure * MPA,
-                            wall_friction=float(c.attrs["wall_friction"]),
-                            progress=lambda: bar.update(1))
+                            wall_friction=float(c.attrs["wall_friction"]), levels=levels,
+                            progress=lambda: bar.update(1), eject=eject)
     click.echo(format_table(ds))
+    if eject:
+        click.echo(format_eject_table(ds))
     if output:
         write_atomic(stamp(ds, "tabletscreen fidelity trade", {"card": card}), output)

@@ -3,6 +3,7 @@
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 import xarray as xr
 from click.testing import CliRunner
@@ -148,3 +149,54 @@ def test_simulate_eject_refused_in_one_line(tmp_path, args, message):
     assert r.returncode == 1
     assert message in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "r.nc").exists()
+
+
+def test_fidelity_eject_adds_the_ejection_columns(tmp_path):
+    """``fidelity --eject``: the point model is listed as unable to eject (NaN, not
+    dropped), the column gives the breakaway force and residual wall stress but not what
+    needs the exit ("cannot"), the reference's errors against itself are 0, and the
+    compaction table above it is the one without the option."""
+    from solver.schema import RISK_VARS
+
+    out = tmp_path / "f.nc"
+    code, text = run("fidelity", CARD, "--to-pressure", "80", "--eject",
+                     "--levels", "point,column,coarse", "-o", str(out))
+    assert code == 0, text
+    assert "cannot eject: the 0-D model has no die wall" in text
+    assert "the column ejects while the tablet is wholly in the die" in text
+    col_row = next(line for line in text.splitlines()
+                   if line.startswith("column") and "cannot" in line)
+    assert col_row.count("cannot") == 5  # shear, tension, yield fraction, recoveries
+    ds = xr.open_dataset(out)
+    assert list(ds.level.values) == ["point", "column", "fem coarse"]
+    assert list(ds.can_eject.values) == [0, 1, 1]
+    for k in RISK_VARS:
+        assert f"{k}_error" in ds and np.isnan(float(ds[f"{k}_error"][0])), k
+        assert float(ds[f"{k}_error"][-1]) == 0.0, k  # the reference against itself
+    for k in ("peak_eject_force", "peak_eject_stress", "residual_wall_stress",
+              "capping_index"):
+        assert np.isfinite(float(ds[f"{k}_error"][1])), k  # the column gives these
+        assert abs(float(ds[f"{k}_error"][1])) < 5, k
+    for k in ("max_shear_eject", "radial_recovery", "shear_yield_fraction_eject"):
+        assert np.isnan(float(ds[k][1])), k  # the column has no exit, no free tablet
+    # the breakaway: the column and the FEM within a few per cent (measured 0.4 %)
+    assert float(ds.peak_eject_force[1]) == pytest.approx(float(ds.peak_eject_force[2]),
+                                                          rel=0.03)
+    # without the option: the same compaction table (no ejection variables)
+    code, plain = run("fidelity", CARD, "--to-pressure", "80", "--levels", "point,column,coarse")
+    assert code == 0 and "ejection, errors against" not in plain
+    assert plain.splitlines()[0] == text.splitlines()[0]
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--eject", "--levels", "point"], "--eject: no level given can eject"),
+    (["--eject", "--levels", "coarse,column"], "--eject: the reference (the last level) is "
+                                               "'column'; it must be an FEM mesh"),
+    (["--levels", "coarse,medium"], "--levels: 'medium' is not point, column"),
+])
+def test_fidelity_bad_combination_in_one_line(tmp_path, args, message):
+    r = subprocess.run([sys.executable, "-m", "screening.cli", "fidelity", CARD, *args,
+                        "-o", str(tmp_path / "f.nc")], capture_output=True, text=True)
+    assert r.returncode == 1
+    assert message in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert not (tmp_path / "f.nc").exists()

@@ -47,9 +47,10 @@ def simulate(tables, fill_density, press: Press = DEFAULT_PRESS,
     FEM ejects it whole; the column only while it is wholly in the die (its upper face
     reaching the die top ends it); chosen automatically, a scene whose cheapest model is
     the 0-D one takes the column (the 0-D die has no wall); ``Scene(outputs="ejection")``
-    takes the FEM. Returns a result Dataset (:mod:`solver.schema`) or, for a list of
-    targets, a list of them.
+    takes the FEM and implies ``eject=True``. Returns a result Dataset
+    (:mod:`solver.schema`) or, for a list of targets, a list of them.
     """
+    eject = bool(eject) or scene.outputs == "ejection"  # the scene asks for the ejection
     check_stages(unload=unload, eject=eject)
     check_one_target(to_density=to_density, to_pressure=to_pressure, to_gap=to_gap)
     if to_gap is not None:

@@ -110,9 +110,17 @@ def choose_fidelity(scene: Scene, press: Press) -> tuple[str, str | None]:
     Fields need the FEM (mesh by accuracy), and so do the ejection and its risk read-out
     (the tablet leaving the die: radial release, shear at the exit), at the standard mesh
     for low and medium accuracy (the exit's shear is a stress concentration the coarse
-    mesh smears). Curves without friction are exact in the 0-D model. Curves or wall
-    stresses with friction take the column, unless high accuracy is asked, which takes
-    the standard FEM (the column has no radial gradients).
+    mesh smears) and the fine one for high. Measured (``tabletscreen fidelity --eject``,
+    MCC PH-102 at 150 MPa, double- and single-ended, docs/notes/ejection.md): against the
+    fine mesh the peak ejection force, the residual wall stress and the capping index are
+    within 0.3 % on the standard mesh and 0.9 % on the coarse one (and the column's
+    breakaway force within 0.7 %), while the largest shear stress during ejection is
+    21-27 % (standard) and 47-49 % (coarse) below the fine mesh's: it is the exit's shear
+    that needs the standard mesh, and it is not mesh-converged there (a Gauss-point value
+    at the exit corner). Curves
+    without friction are exact in the 0-D model. Curves or wall stresses with friction
+    take the column, unless high accuracy is asked, which takes the standard FEM (the
+    column has no radial gradients).
     """
     if scene.outputs == "fields":
         return "fem", FEM_MESH_FOR_ACCURACY[scene.accuracy]

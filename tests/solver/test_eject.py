@@ -260,6 +260,13 @@ def test_simulate_ejects_with_the_model_that_can():
     fem = simulate(MCC, 0.3, press, Scene(outputs="ejection", accuracy="low"),
                    to_pressure=100e6, eject=True, mesh="coarse")
     assert fem.attrs["model"] == "fem" and "eject" in fem.field_stage.values
+    # the ejection scene ejects without being told twice, with the model choose_fidelity
+    # names for it
+    auto = simulate(MCC, 0.3, press, Scene(outputs="ejection", accuracy="low"),
+                    to_pressure=100e6, mesh="coarse")
+    assert auto.attrs["model"] == "fem" and (auto.stage == STAGE_EJECT).any()
+    with pytest.raises(ParameterError, match="ejection follows unloading"):
+        simulate(MCC, 0.3, press, Scene(outputs="ejection"), to_pressure=100e6, unload=False)
     # the 0-D die has no wall: the frictionless curves scene takes the column to eject
     assert simulate(MCC, 0.3, Press(friction=0.0), to_pressure=100e6,
                     eject=True).attrs["model"] == "column"

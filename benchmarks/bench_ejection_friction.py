@@ -105,7 +105,7 @@ def library(a) -> str:
 
     lines = ["The benchmark library (screening/virtual_press/benchmark), default options",
              f"{'formulation':<22}{'truth':>8}{'sweep':>16}{'default':>16}"
-             f"{'residual':>16}{'paper':>16}  parametrise s"]
+             f"{'residual':>16}{'paper':>16}  kappa (fem)  parametrise s"]
     errs = {"sweep": [], "default": [], "residual": [], "paper": []}
     for p in sorted(benchmark_library_dir().glob("*.nc")):
         t0 = time.perf_counter()
@@ -114,7 +114,10 @@ def library(a) -> str:
         for k, v in mu.items():
             errs[k].append(100 * (v / truth - 1))
             line += f"{v:>9.4f} {errs[k][-1]:>+5.1f}%"
-        lines.append(line + f"  {time.perf_counter() - t0:6.0f}")
+        kappa = np.array(json.loads(card.attrs["report"]).get(
+            f"kappa_{card.attrs['ejection_model']}", [np.nan]), float)
+        lines.append(line + f"  {np.nanmin(kappa):.2f}-{np.nanmax(kappa):.2f}"
+                     f"  {time.perf_counter() - t0:6.0f}")
         print(lines[-1], flush=True)
     lines.append(f"{'max |error|':<30}" + "".join(
         f"{np.max(np.abs(v)):>15.1f}%" for v in errs.values()))

@@ -20,10 +20,10 @@ from screening.cards.card import read_card, write_card
 from screening.cli.main import main
 from screening.data.dataset import read_dataset
 from screening.data.scatter import QUANTITIES, scatter_of
-from screening.parametrise import parametrise
 from screening.uncertainty import load_calibration
 from screening.virtual_press.library import benchmark_library_dir
 from tests.conftest import lattice_campaign, write_campaign
+from tests.screening.library_cards import library_card
 
 CAL = load_calibration()
 NAMES = ("MCC100", "MCC75-DCPD25", "MCC50-DCPD50", "DCPD100", "STA100")
@@ -40,7 +40,7 @@ def library(tmp_path_factory):
     (d / "library").mkdir()
     cards = {}
     for n in NAMES:
-        cards[n] = parametrise(dataset(n), where=n)
+        cards[n] = library_card(n)
         write_card(cards[n], d / "library" / f"{n}.nc")
     return d, cards
 

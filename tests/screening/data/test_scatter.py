@@ -8,9 +8,9 @@ import numpy as np
 
 from screening.data.dataset import read_dataset
 from screening.data.scatter import replicate_scatter, scatter_of
-from screening.parametrise import parametrise
 from screening.uncertainty import load_calibration
 from screening.virtual_press.library import benchmark_library_dir
+from tests.screening.library_cards import library_card
 
 CAL = load_calibration()
 
@@ -46,7 +46,7 @@ def test_replicate_scatter_of_replicates_scaled_by_known_factors():
 
 
 def test_parametrised_card_carries_its_scatter_and_a_card_without_takes_the_default():
-    cards = {"MCC100": parametrise(dataset("MCC100"), where="MCC100")}
+    cards = {"MCC100": library_card("MCC100")}
     s = scatter_of(cards["MCC100"], CAL.default())
     raw = json.loads(cards["MCC100"].attrs["replicate_scatter"])
     assert s.source == "replicates"

@@ -229,15 +229,9 @@ def test_demixing_is_refused_where_the_data_cannot_determine_the_card(pure):
 @pytest.fixture(scope="module")
 def library_cards():
     """The benchmark library's 12 formulations, each parametrised from its data set."""
-    from screening.data.dataset import read_dataset
-    from screening.parametrise import parametrise
-    from screening.virtual_press.library import benchmark_library_dir
+    from tests.screening.library_cards import library_card, library_dataset, library_names
 
-    out = {}
-    for p in sorted(benchmark_library_dir().glob("*.nc")):
-        ds = read_dataset(p)
-        out[p.stem] = (parametrise(ds, where=p.stem), ds)
-    return out
+    return {n: (library_card(n), library_dataset(n)) for n in library_names()}
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,6 @@ from screening.mixing.demix import demix as demix_any
 from screening.mixing.mix import convex_weights
 from screening.mixing.mix import dilute as dilute_any
 from screening.mixing.mix import mix as mix_any
-from screening.virtual_press.library import benchmark_library_dir
 from solver.material.dpc import PARAMETERS, DPCTable
 from tests.conftest import LIBRARY
 
@@ -245,13 +244,9 @@ def test_the_papers_failing_case_on_the_benchmark_library_is_refused():
     case the paper reports as failing) is refused by demix with its cause, not returned
     (here: a p_b plateau the FEM stalls on; on a library with 3 % hardness scatter it was
     a demixed E falling 21 % with density)."""
+    from tests.screening.library_cards import library_card
 
-    from screening.data.dataset import read_dataset
-    from screening.parametrise import parametrise
-
-    lib = benchmark_library_dir()
-    cards = [parametrise(read_dataset(lib / f"{n}.nc"), where=n)
-             for n in ("MCC50-STA50", "MCC33-DCPD33-STA33")]
+    cards = [library_card(n) for n in ("MCC50-STA50", "MCC33-DCPD33-STA33")]
     with pytest.raises(UserError, match="not a physical material") as exc:
         demix({"DCPD": 1.0}, cards)
     print(exc.value)

@@ -18,6 +18,7 @@ from screening.parametrise.ejection import (
     sweep_end,
     sweep_integrals,
 )
+from tests.screening.library_cards import library_card, library_dataset
 from tests.screening.parametrise.test_parametrise import D_DIE, TARGETS, dataset, with_alpha
 
 TOL = {"E": 0.01, "nu": 0.01, "d": 0.01, "beta": 0.01, "pb": 0.01, "R": 0.05}
@@ -174,24 +175,11 @@ def test_no_friction_signal_warns_once_and_leaves_the_cap_alone(frictionless):
         parametrise_report(plain, friction="x")
 
 
-# the bundled library (double-ended virtual press, ejection forces), default parametrisation:
-# the column-refined friction against the truth (the data set's wall_friction), measured
-# after the merge of main (docs/notes/ejection.md, "The wall friction on the library").
-# Those above 10 % are strict xfails, so that a better estimator shows up here: DCPD and
-# MCC50-DCPD50 read high by the 2-D residual wall stress one mid-height sensor misses (it
-# is lowest there, by 5-20 %); in blends of DCPD with starch the point sensor reads its
-# grain (at times in tension), and the replicates' sum of sigma_r,res pi D h is a fraction
-# of the wall's.
-TWO_D = "the 2-D wall stress one mid-height sensor misses"
-GRAIN = "the point sensor reads its grain in a DCPD-starch blend"
-HIGH = {"DCPD100": (10.3, TWO_D), "MCC50-DCPD50": (10.8, TWO_D),
-        "DCPD50-STA50": (28.5, GRAIN), "MCC33-DCPD33-STA33": (27.9, GRAIN),
-        "MCC25-DCPD50-STA25": (45.8, GRAIN), "MCC25-DCPD25-STA50": (20.6, GRAIN)}
-# the three ternaries were re-pressed with ejection forces after the merges of issues
-# 13-16 (`tabletscreen lab-library --only ...`): their curves and tablets moved with the
-# code (docs/notes/ejection.md); MCC50-DCPD25-STA25 comes to +9.8 %
-SLOW = {"MCC25-DCPD75", "MCC75-DCPD25", "MCC50-DCPD50", "DCPD50-STA50", "MCC33-DCPD33-STA33",
-        "MCC50-DCPD25-STA25", "MCC25-DCPD50-STA25", "MCC25-DCPD25-STA50"}
+# the bundled library (double-ended virtual press, ejection forces and the sensor through
+# the ejection), default parametrisation: the refined sweep friction against the truth (the
+# data set's wall_friction), docs/notes/ejection.md, "The sensor sweep". Any above 10 % is
+# a strict xfail, so that a better estimator shows up here.
+HIGH: dict[str, tuple[float, str]] = {}
 
 
 def _library_params():
@@ -201,9 +189,9 @@ def _library_params():
     out = []
     for comp in LIBRARY_FORMULATIONS:
         name = composition_name(comp)
-        marks = [pytest.mark.slow] if name in SLOW else []
+        marks = []
         if name in HIGH:
-            marks.append(pytest.mark.xfail(strict=True, reason=f"+{HIGH[name][0]} %: "
+            marks.append(pytest.mark.xfail(strict=True, reason=f"{HIGH[name][0]:+} %: "
                                            f"{HIGH[name][1]}"))
         out.append(pytest.param(name, marks=marks, id=name))
     return out
@@ -212,17 +200,15 @@ def _library_params():
 @pytest.mark.parametrize("name", _library_params())
 def test_the_virtual_press_friction_from_its_ejection_forces(name):
     """Issue 15's must-show: the virtual press's friction within 10 % from its ejection
-    forces on double-ended data, with the default options; closer than Coulomb."""
-    from screening.data.dataset import read_dataset
-    from screening.virtual_press.library import benchmark_library_dir
-
-    ds = read_dataset(benchmark_library_dir() / f"{name}.nc")
-    assert ds.attrs["double_ended"] == 1 and "F_ejection_max" in ds
-    card = parametrise(ds, where=name)
+    forces on double-ended data, with the default options (the sensor sweep refined by
+    one FEM run of the card: the library records the sensor through the ejection). The
+    cards are the session's shared ones (tests/screening/library_cards.py)."""
+    ds, card = library_dataset(name), library_card(name)
+    assert ds.attrs["double_ended"] == 1 and "F_ejection_max" in ds and "eject_sigma_r" in ds
     truth = ds.attrs["wall_friction"]
-    mu, simple = card.attrs["wall_friction"], card.attrs["wall_friction_ejection_simple"]
-    print(f"{name}: truth {truth:.4f}, simple {simple:.4f}, column {mu:.4f} "
+    mu, sweep = card.attrs["wall_friction"], card.attrs["wall_friction_ejection_simple"]
+    print(f"{name}: truth {truth:.4f}, sweep {sweep:.4f}, refined {mu:.4f} "
           f"({100 * (mu / truth - 1):+.1f} %), paper {card.attrs['wall_friction_paper']:.4f}")
     assert card.attrs["wall_friction_estimator"] == "ejection"
-    assert abs(mu / truth - 1) <= abs(simple / truth - 1) + 0.01
+    assert card.attrs["ejection_basis"] == "sweep" and card.attrs["ejection_model"] == "fem"
     assert abs(mu / truth - 1) < 0.10

@@ -18,7 +18,9 @@ compositions the library does not hold, pressed by ``closed_loop_press.py`` with
 nothing else uses (its held-out compositions, cached in ``--out``): each one's route from
 the whole library and from the three pure cards, the error of the route's card against the
 fresh self-parametrised card (peak pressure to each tablet's in-die density, 0-D model)
-over the predicted standard uncertainty, and the share inside 1 and 2 sigma with counts.
+over the predicted standard uncertainty, and the share inside 1 and 2 sigma with counts;
+beside it, as a reference only, the peak pressure's shares under the distance-only model
+error refitted on the stored records (``uncertainty_records.json``).
 """
 
 from __future__ import annotations
@@ -74,10 +76,13 @@ def coverage(recs, cal) -> str:
             for r in recs:
                 if r.get("status") != "ok" or GROUPS[r["method"]] != g:
                     continue
-                m = cal.sigma(q, r["method"], r["score"])
+                lp = r.get("level_pressure")
+                m = np.broadcast_to(cal.sigma(q, r["method"], r["score"], None if lp is None
+                                              else [np.nan if x is None else x for x in lp]),
+                                    (len(r["errors"][q]),))
                 for i, e in enumerate(r["errors"][q]):
                     if e is not None:
-                        s2 = r["u_self"][q][i] ** 2 + r["u_prop"][q][i] ** 2 + m**2
+                        s2 = r["u_self"][q][i] ** 2 + r["u_prop"][q][i] ** 2 + m[i] ** 2
                         z.append(abs(e) / np.sqrt(s2))
             z = np.array(z)
             if z.size:
@@ -87,13 +92,41 @@ def coverage(recs, cal) -> str:
     return "\n".join(lines)
 
 
+def selection_table(cal) -> str:
+    """The model-error forms compared on the leave-one-out records (loo.select)."""
+    sel = cal.meta.get("model_selection", {})
+    lines = ["", "model-error form per quantity, by the leave-one-out records' likelihood: "
+             "distance  sigma = a + b d;  level  sigma = a + b d + c p / (100 MPa), p the "
+             "route's level pressure (the largest its input cards need to reach the level). "
+             "nll: negative log-likelihood of the errors "
+             "(both groups); AIC = 2 nll + 2 k; CV nll: each target's errors under the fit "
+             "to the other targets' records (the choice: the lower), and the share of "
+             "those held-out errors inside 1 and 2 sigma",
+             f"{'quantity':<18}{'form':<10}{'k':>3}{'nll':>11}{'AIC':>11}{'CV nll':>11}"
+             f"{'CV inside 1 sigma':>19}{'2 sigma':>12}"]
+    for q, s in sel.items():
+        for form, v in s.items():
+            if form == "chosen":
+                continue
+            n, (i1, i2) = max(v["cv_n"], 1), v["cv_inside"]
+            lines.append(f"{q:<18}{form:<10}{v['k']:>3}{v['nll']:>11.2f}{v['aic']:>11.2f}"
+                         f"{v['cv_nll']:>11.2f}{i1:>6}/{n} ({100 * i1 / n:3.0f} %)"
+                         f"{i2:>5} ({100 * i2 / n:3.0f} %)"
+                         + ("  <- chosen" if form == s["chosen"] else ""))
+    return "\n".join(lines)
+
+
 def calibration_table(cal) -> str:
-    lines = ["", "model error sigma_model = a + b d (relative, 1; d the route's distance "
-             "score), fitted by maximum likelihood:",
-             f"{'quantity':<18}{'group':<15}{'a':>9}{'b':>9}{'n':>6}"]
+    lines = [selection_table(cal), "",
+             "model error sigma_model = a + b d + c p / (100 MPa) (relative, 1; d the "
+             "route's distance score, p its level pressure; p_max: the largest of the records, "
+             "taken where p is unknown; c = 0: the distance form), fitted by maximum likelihood:",
+             f"{'quantity':<18}{'group':<15}{'a':>9}{'b':>9}{'c':>9}{'p_max MPa':>11}{'n':>6}"]
     for q in QUANTITIES:
         for g, p in cal.model_error[q].items():
-            lines.append(f"{q:<18}{g:<15}{p['a']:>9.4f}{p['b']:>9.4f}{p['n']:>6}"
+            pm = p.get("p_max")
+            lines.append(f"{q:<18}{g:<15}{p['a']:>9.4f}{p['b']:>9.4f}{p.get('c', 0.0):>9.4f}"
+                         f"{(f'{pm / 1e6:.0f}' if pm else '-'):>11}{p['n']:>6}"
                          + (f"  (from {p['from']})" if "from" in p else ""))
     lines.append("default scatter of a card without data (median of the library's): "
                  + ", ".join(f"{q} {100 * v:.2f} %" for q, v in cal.default_scatter.items())
@@ -103,9 +136,11 @@ def calibration_table(cal) -> str:
     return "\n".join(lines)
 
 
-def fresh(cards, table, n, out, log=print) -> str:
-    """The calibration check on fresh compositions (module docstring)."""
+def fresh(cards, table, n, out, reference=None, log=print) -> str:
+    """The calibration check on fresh compositions (module docstring); ``reference``: a
+    second calibration whose shares are printed beside (nothing is fitted to them)."""
     cal = load_calibration()
+    zref = {"library": [], "pure": []}
     pure = {k: c for k, c in cards.items() if k in ("MCC100", "DCPD100", "STA100")}
     rows, z = [], {"library": {q: [] for q in QUANTITIES}, "pure": {q: [] for q in QUANTITIES}}
     l1 = {"library": [], "pure": []}
@@ -129,6 +164,10 @@ def fresh(cards, table, n, out, log=print) -> str:
                 rows.append(f"{name:<20} {sub:<8} {route.method:<14} refused: {exc}"[:160])
                 continue
             e = relative_errors(card_quantities(card, levels), ref)
+            if reference is not None:
+                pr = prediction(route, point, lib, reference).u["peak_pressure"]
+                zref[sub] += [abs(a) / b for a, b in zip(e["peak_pressure"], pr, strict=True)
+                              if np.isfinite(a) and np.isfinite(b) and b > 0]
             for q in QUANTITIES:
                 z[sub][q] += [abs(a) / b for a, b in zip(e[q], pred.u[q], strict=True)
                               if np.isfinite(a) and np.isfinite(b) and b > 0]
@@ -155,6 +194,15 @@ def fresh(cards, table, n, out, log=print) -> str:
             i1, i2 = int((v <= 1).sum()), int((v <= 2).sum())
             lines.append(f"{q:<18} {sub:<8} {v.size:>4} {i1:>5} ({100 * i1 / v.size:4.0f} %)"
                          f"  {i2:>5} ({100 * i2 / v.size:4.0f} %)")
+    if reference is not None:
+        lines += ["", "reference, not the shipped calibration: the distance-only model error "
+                  "(sigma = a + b d) refitted on the same leave-one-out records; peak pressure:"]
+        for sub in ("library", "pure", "both"):
+            v = np.array(zref["library"] + zref["pure"] if sub == "both" else zref[sub])
+            if v.size:
+                i1, i2 = int((v <= 1).sum()), int((v <= 2).sum())
+                lines.append(f"{'peak_pressure':<18} {sub:<8} {v.size:>4} {i1:>5} "
+                             f"({100 * i1 / v.size:4.0f} %)  {i2:>5} ({100 * i2 / v.size:4.0f} %)")
     for sub in ("library", "pure"):
         if l1[sub]:
             a, b = np.array(l1[sub]).T
@@ -176,10 +224,16 @@ def main():
     t0 = time.perf_counter()
     data = {p.stem: read_dataset(p) for p in sorted(Path(a.library).glob("*.nc"))}
     cards = {n: parametrise(ds, where=n) for n, ds in data.items()}
-    if a.fresh:
-        print(fresh(cards, interaction_table(cards), a.fresh, Path(a.out)))
-        return
     prov = load_calibration()       # only the default scatter of cards without data
+    if a.fresh:
+        ref = None
+        stored = ROOT / "benchmarks" / "results" / "uncertainty_records.json"
+        if stored.is_file():        # the distance-only form on the shipped records
+            ref = fit(json.loads(stored.read_text()),
+                      [scatter_of(c, prov.default()) for c in cards.values()],
+                      forms=("distance",))
+        print(fresh(cards, interaction_table(cards), a.fresh, Path(a.out), ref))
+        return
     if a.records:
         recs = json.loads(Path(a.records).read_text())
     else:

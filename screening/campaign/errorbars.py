@@ -33,7 +33,9 @@ from screening.data.scatter import QUANTITIES, Scatter, scatter_of
 from screening.mixing import BlendModel
 from screening.mixing.interaction import fit_interaction, usable_blends
 from screening.uncertainty import Prediction, load_calibration, predict
+from screening.uncertainty.calibration import route_pressure
 from screening.uncertainty.propagate import route_coefficients
+from screening.uncertainty.quantities import level_pressure
 
 STD_SUFFIX = "_std"
 
@@ -79,11 +81,23 @@ def level_densities(card, levels, kind: str) -> np.ndarray:
     return np.full(levels.shape, np.nan)
 
 
+def level_pressures(card, levels, kind: str) -> np.ndarray:
+    """The pressure (Pa) to bring ``card`` to each of a campaign's ``levels``: the levels
+    themselves for ``to_pressure``, else the 0-D model's
+    (:func:`~screening.uncertainty.quantities.level_pressure`, milliseconds per level):
+    the level variable of the model error."""
+    levels = np.asarray(levels, float)
+    if kind == "to_pressure":
+        return levels.copy()
+    return level_pressure(card, levels)
+
+
 @dataclass
 class Library:
-    """What the uncertainty of a route needs of the library: each card's composition and
-    its scatter at the campaign's levels (:meth:`add`: a hypothetical card, pressed next,
-    at the default scatter)."""
+    """What the uncertainty of a route needs of the library: each card's composition, its
+    scatter and its pressure at the campaign's levels (:meth:`add`: a hypothetical card,
+    pressed next, at the default scatter, its pressure to each level estimated from its
+    route from the others: the route's coefficients on the logarithms of its inputs')."""
 
     points: dict                       # name -> point
     u: dict                            # name -> quantity -> array over the levels
@@ -92,31 +106,50 @@ class Library:
     n_levels: int
     default: Scatter
     hypothetical: set = field(default_factory=set)
+    p: dict = field(default_factory=dict)  # name -> pressure (Pa) to each level
 
     def add(self, name, point) -> None:
+        est = np.full(self.n_levels, np.nan)
+        if self.points:
+            r = routes.choose(tuple(point), self.points, len(point))
+            if r is not None:
+                coefs = route_coefficients(r, point, self.points.__getitem__)
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    est = np.exp(sum(c * np.log(self.p[n]) for n, c in coefs.items()))
         self.points[name] = tuple(point)
         self.u[name] = {q: self.default.at(q, np.full(self.n_levels, np.nan))
                         for q in QUANTITIES}
         self.own[name] = self.default
         self.rho_m[name] = np.full(self.n_levels, np.nan)
+        self.p[name] = est
         self.hypothetical.add(name)
 
     def remove(self, name) -> None:
-        for d in (self.points, self.u, self.own, self.rho_m):
-            del d[name]
+        for d in (self.points, self.u, self.own, self.rho_m, self.p):
+            d.pop(name, None)
         self.hypothetical.discard(name)
+
+    def route_pressure(self, route, point) -> np.ndarray:
+        """The route's level pressures (Pa; NaN: unknown;
+        :func:`~screening.uncertainty.calibration.route_pressure`)."""
+        if not self.p:
+            return np.full(self.n_levels, np.nan)
+        coefs = route_coefficients(route, point, self.points.__getitem__)
+        return route_pressure(coefs, {n: self.p.get(n, np.full(self.n_levels, np.nan))
+                                      for n in coefs})
 
 
 def library_of(cards: dict, points: dict, levels, kind, cal) -> Library:
     """``cards`` (name -> card) at ``points`` (name -> composition) as a :class:`Library`
     at ``levels`` (SI, of ``kind``)."""
-    u, own, rho_m = {}, {}, {}
+    u, own, rho_m, p = {}, {}, {}, {}
     for n in points:
         s = scatter_of(cards[n], cal.default())
         rho = level_densities(cards[n], levels, kind)
         u[n] = {q: s.at(q, rho) for q in QUANTITIES}
         own[n], rho_m[n] = s, rho
-    return Library(dict(points), u, own, rho_m, len(levels), cal.default())
+        p[n] = level_pressures(cards[n], levels, kind)
+    return Library(dict(points), u, own, rho_m, len(levels), cal.default(), p=p)
 
 
 def library(c: Campaign, levels, kind, cal) -> Library:
@@ -143,7 +176,7 @@ def prediction(route, point, lib: Library, cal) -> Prediction:
     coefs = route_coefficients(route, point, lib.points.__getitem__)
     input_u = {q: [lib.u[m][q] for m in coefs] for q in QUANTITIES}
     return predict(route.method, route.score, list(coefs.values()), input_u, lib.default,
-                   np.full(n, np.nan), cal)
+                   np.full(n, np.nan), cal, pressure=lib.route_pressure(route, point))
 
 
 def campaign_levels(c: Campaign) -> tuple[list[float], str]:

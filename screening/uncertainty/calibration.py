@@ -3,11 +3,21 @@
 For each headline quantity ``q`` and route group ``g`` (``convex``: mixed and diluted;
 ``extrapolating``: demixed and mixed+demixed), the relative standard model error is
 linear in the route's distance score ``d`` (:mod:`screening.campaign.routes`: the
-largest distance from the target to an input, doubled for the extrapolating routes)::
+largest distance from the target to an input, doubled for the extrapolating routes) and
+in the level's pressure ``p`` (the punch stress to reach the level, :data:`P_UNIT` its
+unit)::
 
-    sigma_model(q, g, d) = a_qg + b_qg d        (a, b >= 0; measured: 0)
+    sigma_model(q, g, d, p) = a_qg + b_qg d + c_qg p / P_UNIT    (a, b, c >= 0; measured: 0)
 
-fitted by maximum likelihood to the leave-one-out errors
+``p`` is known before the card is built (:func:`route_pressure`: the largest of the
+route's input cards' pressures to the level by the 0-D model; the pressure level itself
+in a ``to_pressure`` campaign). ``c = 0`` is the distance-only model of the first calibration; the
+calibration keeps it (``form`` ``"distance"``) for a quantity whose leave-one-target-out
+likelihood on the library does not improve with the level term
+(:func:`screening.uncertainty.loo.fit`). A level whose pressure is unknown takes the
+largest pressure of the fit's records (``p_max``: the conservative end).
+
+Fitted by maximum likelihood to the leave-one-out errors
 (:mod:`screening.uncertainty.loo`). The expected L1 (Eq 30, fraction) of a card is
 ``sqrt((lambda L1_rep)^2 + (kappa u_P)^2)`` with ``L1_rep`` the composition's replicate L1,
 ``u_P`` the rms over levels of the pressure's route uncertainty (propagated and model)
@@ -26,16 +36,46 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 from importlib import resources
 
+import numpy as np
+
 from screening.data.scatter import QUANTITIES, Scatter
 
 GROUPS = {"mixed": "convex", "diluted": "convex", "demixed": "extrapolating",
           "mixed+demixed": "extrapolating"}
 FILE = "calibration.json"
+P_UNIT = 1e8                            # Pa: the level term's unit (100 MPa)
+
+
+def model_sigma(p: dict, distance: float, pressure=None):
+    """``a + b d + c p / P_UNIT`` of one fitted entry ``p`` (``c`` 0 if absent); a float
+    without ``pressure``, else an array over its levels (NaN levels at ``p_max``)."""
+    base = float(p["a"]) + float(p["b"]) * max(float(distance), 0.0)
+    c = float(p.get("c", 0.0))
+    p_max = float(p.get("p_max", 0.0) or 0.0)
+    if pressure is None:
+        return base + c * p_max / P_UNIT
+    x = np.asarray(pressure, float)
+    x = np.where(np.isfinite(x), x, p_max)
+    return base + c * np.maximum(x, 0.0) / P_UNIT
+
+
+def route_pressure(coefs: dict, pressures: dict) -> np.ndarray:
+    """The level variable of a route (Pa, per level): the largest pressure one of its
+    input cards (``coefs``: name -> ``c_i``; inputs with ``c_i = 0`` left out) needs to
+    reach the level (``pressures``: name -> array over the levels). It is read off the
+    data the route stands on, not extrapolated from them, so it stays the same along a
+    demixing line from the same inputs; a pressure level itself in a ``to_pressure``
+    campaign. NaN where an input's is unknown."""
+    rows = [np.asarray(pressures[n], float) for n, c in coefs.items() if c != 0]
+    if not rows:
+        return np.array([])
+    a = np.vstack(rows)
+    return np.where(np.isfinite(a).all(axis=0), np.max(a, axis=0), np.nan)
 
 
 @dataclass(frozen=True)
 class Calibration:
-    model_error: dict                   # quantity -> group -> {"a", "b", "n"}
+    model_error: dict                   # quantity -> group -> {"a", "b", "c", "n", ...}
     default_scatter: dict               # quantity -> relative standard uncertainty
     default_replicate_l1: float         # fraction
     l1_lambda: float
@@ -43,12 +83,13 @@ class Calibration:
     sha256: str = ""
     meta: dict = field(default_factory=dict, compare=False)
 
-    def sigma(self, quantity: str, method: str, distance: float) -> float:
-        """Relative standard model error of ``quantity`` on a route (0 if measured)."""
+    def sigma(self, quantity: str, method: str, distance: float, pressure=None):
+        """Relative standard model error of ``quantity`` on a route (0 if measured): a
+        float, or with ``pressure`` (Pa, the route's level pressures,
+        :func:`route_pressure`) an array over the levels (:func:`model_sigma`)."""
         if method == "measured":
-            return 0.0
-        p = self.model_error[quantity][GROUPS[method]]
-        return float(p["a"] + p["b"] * max(float(distance), 0.0))
+            return 0.0 if pressure is None else np.zeros(np.shape(pressure))
+        return model_sigma(self.model_error[quantity][GROUPS[method]], distance, pressure)
 
     def default(self) -> Scatter:
         """The scatter of a card without replicate data (the library's median)."""

@@ -11,10 +11,14 @@ each of three sub-libraries, the planner's route to ``T`` (the caller's ``planne
 
 A record holds the route's method and distance score, its coefficients, and per level (the
 in-die densities of ``T``'s tablets) the relative error of each headline quantity by the
-0-D model (:mod:`~screening.uncertainty.quantities`), ``T``'s own scatter, the inputs'
-propagated scatter, and the column model's L1 (Eq 30) of the route's card and of the self
-card against ``T``'s data. :func:`fit` turns the records into a
-:class:`~screening.uncertainty.calibration.Calibration`.
+0-D model (:mod:`~screening.uncertainty.quantities`), the route's level pressure
+(:func:`~screening.uncertainty.calibration.route_pressure`: the largest of its input
+cards' 0-D pressures to the level, what a campaign knows before the card is built), ``T``'s own
+scatter, the inputs' propagated scatter, and the column model's L1 (Eq 30) of the route's
+card and of the self card against ``T``'s data. :func:`fit` turns the records into a
+:class:`~screening.uncertainty.calibration.Calibration`; the model error's form per
+quantity (distance only, or distance and level pressure) is the one with the better
+leave-one-target-out likelihood on the records (:func:`select`).
 """
 
 from __future__ import annotations
@@ -29,13 +33,20 @@ from screening.cards.card import composition_of
 from screening.data.scatter import QUANTITIES, Scatter, scatter_of
 from screening.errors import UserError
 from screening.simulation.against_data import card_against_data
-from screening.uncertainty.calibration import GROUPS, Calibration
+from screening.uncertainty.calibration import (
+    GROUPS,
+    P_UNIT,
+    Calibration,
+    route_pressure,
+)
 from screening.uncertainty.propagate import propagated, route_coefficients
-from screening.uncertainty.quantities import card_quantities, relative_errors
+from screening.uncertainty.quantities import card_quantities, level_pressure, relative_errors
 from solver.errors import ParameterError
 
 FAR = 0.3
 SUBSETS = ("loo", "pure", "far")
+FORMS = ("distance", "level")           # sigma = a + b d; sigma = a + b d + c p / P_UNIT
+GROUP_NAMES = ("convex", "extrapolating")
 
 
 def point_of(card, components) -> tuple:
@@ -86,6 +97,8 @@ def route_record(route, make, target_card, ds, known, components, calibration) -
     rec["u_prop"] = {q: propagated(list(coefs.values()), [s.at(q, levels) for s in scat]).tolist()
                      for q in QUANTITIES}
     rec["replicate_l1"] = own.replicate_l1
+    p = route_pressure(coefs, {n: level_pressure(known[n], levels) for n in coefs})
+    rec["level_pressure"] = [None if not np.isfinite(x) else float(x) for x in p]
     t0 = time.perf_counter()
     try:
         card = make()
@@ -125,49 +138,142 @@ def records(cards: dict, datasets: dict, planner, components, calibration, log=N
 
 
 def _observations(recs, quantity, group):
-    e, s2, d = [], [], []
+    """Arrays ``e, s2, d, p`` (errors, their known variance, distance scores, level
+    pressures in Pa: NaN where unknown, or every one if a record has none) and the
+    records' targets, of ``group``'s ok records."""
+    e, s2, d, p, t = [], [], [], [], []
     for r in recs:
         if r.get("status") != "ok" or GROUPS[r["method"]] != group:
             continue
+        lp = r.get("level_pressure") or [None] * len(r["errors"][quantity])
         for i, x in enumerate(r["errors"][quantity]):
             if x is None:
                 continue
             e.append(x)
             s2.append(r["u_self"][quantity][i] ** 2 + r["u_prop"][quantity][i] ** 2)
             d.append(r["score"])
-    return np.array(e), np.array(s2), np.array(d)
+            p.append(np.nan if lp[i] is None else lp[i])
+            t.append(r["target"])
+    return np.array(e), np.array(s2), np.array(d), np.array(p, float), np.array(t)
 
 
-def fit_line(e, s2, d) -> dict:
-    """Maximum likelihood ``a, b >= 0`` of ``e ~ N(0, s2 + (a + b d)^2)``."""
+def variance(params: dict, s2, d, p=None) -> np.ndarray:
+    """``s2 + sigma^2``, ``sigma`` the model error of ``params``
+    (:func:`~screening.uncertainty.calibration.model_sigma`) at distance scores ``d`` and
+    level pressures ``p`` (Pa; None: ``params``' conservative end)."""
+    c = float(params.get("c", 0.0))
+    p_max = float(params.get("p_max", 0.0) or 0.0)
+    x = np.full(np.shape(s2), p_max) if p is None else np.where(np.isfinite(p), p, p_max)
+    sig = params["a"] + params["b"] * np.maximum(d, 0.0) + c * np.maximum(x, 0.0) / P_UNIT
+    return s2 + sig**2
+
+
+def nll(params: dict, e, s2, d, p=None) -> float:
+    """Negative log-likelihood of ``e ~ N(0, s2 + sigma^2)`` (:func:`variance`)."""
     if e.size == 0:
-        return {"a": math.nan, "b": math.nan, "n": 0}
+        return 0.0
+    v = variance(params, s2, d, p)
+    return 0.5 * float(np.sum(np.log(2 * np.pi * v) + e**2 / v))
 
-    def nll(x):
-        a, b = np.exp(x)
-        v = s2 + (a + b * d) ** 2
+
+def fit_line(e, s2, d, p=None) -> dict:
+    """Maximum likelihood ``a, b >= 0`` (and ``c >= 0`` with ``p``, the level pressures in
+    Pa) of ``e ~ N(0, s2 + (a + b d + c p / P_UNIT)^2)``; without ``p``, ``c = 0``. NaN
+    pressures take the largest (``p_max``, as a prediction does)."""
+    if e.size == 0:
+        return {"a": math.nan, "b": math.nan, "c": 0.0, "n": 0}
+    x = None
+    p_max = 0.0
+    if p is not None:
+        fin = np.isfinite(p)
+        p_max = float(np.max(p[fin])) if fin.any() else 0.0
+        x = np.where(fin, p, p_max) / P_UNIT
+
+    def f(z):
+        th = np.exp(z)
+        sig = th[0] + th[1] * d + (th[2] * x if x is not None else 0.0)
+        v = s2 + sig**2
         return 0.5 * float(np.sum(np.log(v) + e**2 / v))
 
     rms = float(np.sqrt(np.mean(e**2)))
+    md = max(float(np.mean(d)), 1e-3)
+    starts = [[rms, 1e-4], [1e-4, rms / md], [rms / 2, rms / 2 / md]]
+    if x is not None:
+        mx = max(float(np.mean(x)), 1e-3)
+        starts = [s + [1e-4] for s in starts] + [[1e-4, 1e-4, rms / mx],
+                                                 [rms / 3, rms / 3 / md, rms / 3 / mx]]
     best = None
-    for x0 in ([rms, 1e-4], [1e-4, rms / max(float(np.mean(d)), 1e-3)], [rms / 2, rms / 2]):
-        r = minimize(nll, np.log(np.maximum(x0, 1e-6)), method="Nelder-Mead",
-                     options={"xatol": 1e-6, "fatol": 1e-9, "maxiter": 4000})
+    for x0 in starts:
+        r = minimize(f, np.log(np.maximum(x0, 1e-6)), method="Nelder-Mead",
+                     options={"xatol": 1e-7, "fatol": 1e-10, "maxiter": 8000})
         if best is None or r.fun < best.fun:
             best = r
-    a, b = np.exp(best.x)
-    a = 0.0 if a < 1e-5 else a
-    b = 0.0 if b < 1e-5 else b
-    return {"a": round(float(a), 6), "b": round(float(b), 6), "n": int(e.size)}
+    th = [0.0 if v < 1e-5 else round(float(v), 6) for v in np.exp(best.x)]
+    out = {"a": th[0], "b": th[1], "c": th[2] if x is not None else 0.0, "n": int(e.size)}
+    if x is not None:
+        out["p_max"] = round(p_max, 1)
+    return out
 
 
-def fit(recs: list[dict], scatters: list[Scatter], meta: dict | None = None) -> Calibration:
-    """The calibration of ``recs``; ``scatters``: the library's own (for the default)."""
-    model = {}
+def _fit_form(obs, form):
+    e, s2, d, p, _ = obs
+    if form == "level":
+        return fit_line(e, s2, d, p)
+    return fit_line(e, s2, d)
+
+
+def select(recs, quantity, forms=FORMS) -> dict:
+    """The model-error forms of ``quantity`` (:data:`FORMS`) compared on the records: per
+    form the parameter count ``k`` (both groups), the in-sample ``nll`` and ``aic``, and
+    ``cv_nll``: leave one target out (all its records, every group), fit the rest, sum
+    the held-out target's negative log-likelihood; ``cv_inside``: the count of held-out
+    errors inside 1 and 2 sigma of that fit, of ``cv_n``. ``chosen``: the form of the
+    lower ``cv_nll`` (the level form only if the records carry level pressures)."""
+    obs = {g: _observations(recs, quantity, g) for g in GROUP_NAMES}
+    has_p = all(np.isfinite(o[3]).any() or o[0].size == 0 for o in obs.values()) and \
+        any(o[0].size for o in obs.values())
+    out = {}
+    for form in forms:
+        if form == "level" and not has_p:
+            continue
+        tot = cv = 0.0
+        k = 0
+        z = []
+        for o in obs.values():
+            e, s2, d, p, t = o
+            if e.size == 0:
+                continue
+            par = _fit_form(o, form)
+            tot += nll(par, e, s2, d, p if form == "level" else None)
+            k += 3 if form == "level" else 2
+            for tg in np.unique(t):
+                m = t == tg
+                rest = tuple(a[~m] for a in o)
+                if rest[0].size == 0:
+                    continue
+                par_cv = _fit_form(rest, form)
+                pm = p[m] if form == "level" else None
+                cv += nll(par_cv, e[m], s2[m], d[m], pm)
+                z += list(np.abs(e[m]) / np.sqrt(variance(par_cv, s2[m], d[m], pm)))
+        z = np.array(z)
+        out[form] = {"k": k, "nll": round(tot, 3), "aic": round(2 * tot + 2 * k, 3),
+                     "cv_nll": round(cv, 3), "cv_n": int(z.size),
+                     "cv_inside": [int((z <= 1).sum()), int((z <= 2).sum())]}
+    out["chosen"] = min((f for f in forms if f in out), key=lambda f: out[f]["cv_nll"])
+    return out
+
+
+def fit(recs: list[dict], scatters: list[Scatter], meta: dict | None = None,
+        forms=FORMS) -> Calibration:
+    """The calibration of ``recs``; ``scatters``: the library's own (for the default);
+    ``forms``: the model-error forms to choose from (:func:`select`)."""
+    model, selection = {}, {}
     for q in QUANTITIES:
         model[q] = {}
-        for g in ("convex", "extrapolating"):
-            model[q][g] = fit_line(*_observations(recs, q, g))
+        selection[q] = select(recs, q, forms)
+        for g in GROUP_NAMES:
+            model[q][g] = {**_fit_form(_observations(recs, q, g), selection[q]["chosen"]),
+                           "form": selection[q]["chosen"]}
         # a group without records takes the other's
         for g, other in (("convex", "extrapolating"), ("extrapolating", "convex")):
             if model[q][g]["n"] == 0:
@@ -182,9 +288,10 @@ def fit(recs: list[dict], scatters: list[Scatter], meta: dict | None = None) -> 
     cal0 = Calibration(model, default, rep_l1, lam, 0.0)
 
     def route_u(r):
-        v = [math.hypot(r["u_prop"]["peak_pressure"][i],
-                        cal0.sigma("peak_pressure", r["method"], r["score"]))
-             for i in range(len(r["levels"]))]
+        lp = r.get("level_pressure")
+        m = cal0.sigma("peak_pressure", r["method"], r["score"],
+                       None if lp is None else [np.nan if x is None else x for x in lp])
+        v = np.hypot(r["u_prop"]["peak_pressure"], m)
         return math.sqrt(float(np.mean(np.square(v))))
 
     if ok:
@@ -197,4 +304,4 @@ def fit(recs: list[dict], scatters: list[Scatter], meta: dict | None = None) -> 
     else:
         kappa = 0.5
     return Calibration(model, default, round(rep_l1, 6), round(lam, 4), round(kappa, 4),
-                       meta=dict(meta or {}))
+                       meta={**dict(meta or {}), "model_selection": selection})

@@ -5,14 +5,15 @@ and level ``l``, per headline quantity ``q`` (all relative, 1)::
 
     u_rep(q, l)   = the composition's own replicate scatter (measured), else the default
     u_prop(q, l)  = sqrt(sum_i (c_i u_i(q, l))^2)          (0 for a measured card)
-    u_model(q)    = a_qg + b_qg d                          (0 for a measured card)
+    u_model(q, l) = a_qg + b_qg d + c_qg p_l / P_UNIT       (0 for a measured card)
     u(q, l)       = sqrt(u_rep^2 + u_prop^2 + u_model^2)
     expected L1   = sqrt((lambda L1_rep)^2 + (kappa u_P)^2),
                     u_P = rms over levels of sqrt(u_prop^2 + u_model^2) for the pressure
 
-``u`` is the standard uncertainty of the composition's card (what parametrising a data
-set of it would give), so a measured card's ``u`` is its replicate scatter, and the
-cube's ``X_std = u |X|``.
+``p_l`` the route's pressure of level ``l`` (the largest its input cards need to reach
+it, :func:`~screening.uncertainty.calibration.route_pressure`). ``u`` is the standard
+uncertainty of the composition's card (what parametrising a data set of it would give),
+so a measured card's ``u`` is its replicate scatter, and the cube's ``X_std = u |X|``.
 """
 
 from __future__ import annotations
@@ -49,10 +50,12 @@ class Prediction:
 
 
 def predict(method: str, distance: float, coefs, input_u: dict, own: Scatter,
-            own_rho_m, calibration) -> Prediction:
+            own_rho_m, calibration, pressure=None) -> Prediction:
     """Combine the parts (module docstring). ``input_u``: quantity -> one array per input
     (the inputs' scatter at the levels, in ``coefs`` order); ``own``: the composition's own
-    scatter (the card's if measured, else the default) evaluated at ``own_rho_m``."""
+    scatter (the card's if measured, else the default) evaluated at ``own_rho_m``;
+    ``pressure``: the route's level pressures (Pa; None or NaN: unknown, the
+    calibration's conservative end)."""
     n = len(np.atleast_1d(own_rho_m))
     u, parts = {}, {}
     for q in QUANTITIES:
@@ -62,7 +65,9 @@ def predict(method: str, distance: float, coefs, input_u: dict, own: Scatter,
             model = np.zeros(n)
         else:
             prop = propagated(coefs, input_u[q]) if len(coefs) else np.zeros(n)
-            model = np.full(n, calibration.sigma(q, method, distance))
+            pl = None if pressure is None else np.broadcast_to(np.asarray(pressure, float), (n,))
+            model = np.broadcast_to(calibration.sigma(q, method, distance, pl),
+                                    (n,)).astype(float)
         u[q] = np.sqrt(rep**2 + prop**2 + model**2)
         parts[q] = {"replicate": rep, "propagated": prop, "model": model}
     p = parts["peak_pressure"]

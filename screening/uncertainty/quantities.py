@@ -51,6 +51,27 @@ def card_quantities(card: xr.Dataset, rho_m_levels) -> dict:
     return out
 
 
+def level_pressure(card: xr.Dataset, rho_m_levels) -> np.ndarray:
+    """The punch stress (Pa) to load ``card`` to each in-die density, by the same 0-D
+    model (loading only); NaN where it fails or a level is not above the fill density.
+    The level variable of the model error (:mod:`~screening.uncertainty.calibration`)."""
+    levels = np.asarray(rho_m_levels, float)
+    out = np.full(levels.size, math.nan)
+    rho0 = float(card.attrs["fill_density"])
+    table = card_table(card)
+    for i, lv in enumerate(levels):
+        if not (np.isfinite(lv) and lv > rho0 + 1e-3):
+            continue
+        try:
+            r = simulate(table, rho0, Press(friction=0.0), Scene(), model="point",
+                         to_density=float(lv), unload=False)
+        except ParameterError:
+            continue
+        if r.attrs.get("status") == "ok":
+            out[i] = float(r["sigma_top"].values.max())
+    return out
+
+
 def relative_errors(pred: dict, ref: dict) -> dict:
     """Per quantity: ``ln(pred / ref)`` (pressure, density, strength: positive values),
     ``(pred - ref) / |ref|`` for the residual radial stress."""

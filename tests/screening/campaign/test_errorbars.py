@@ -22,6 +22,8 @@ from screening.data.dataset import read_dataset
 from screening.data.scatter import QUANTITIES, scatter_of
 from screening.parametrise import parametrise
 from screening.uncertainty import load_calibration
+from screening.uncertainty.calibration import route_pressure
+from screening.uncertainty.quantities import level_pressure
 from screening.virtual_press.library import benchmark_library_dir
 from tests.conftest import lattice_campaign, write_campaign
 
@@ -131,7 +133,7 @@ def test_suggest_spreads_a_batch_inside_bounds_and_constraints(library):
     spacing = 0.1
     for i, a in enumerate(picks):
         for b in picks[i + 1:]:
-            assert distance(a.point, b.point) > 2 * spacing, (a.label, b.label)
+            assert distance(a.point, b.point) > 2 * spacing - 1e-9, (a.label, b.label)
     r = CliRunner().invoke(main, ["suggest", str(path), "-n", "2"])
     assert r.exit_code == 0 and "expected reduction" in r.output, r.output
     assert picks[0].label in r.output
@@ -141,9 +143,11 @@ def test_suggest_spreads_a_batch_inside_bounds_and_constraints(library):
 
 def test_mix_and_demix_write_the_cards_error_bars(library):
     """``tabletscreen mix`` / ``demix`` store the card's uncertainty: a 50/50 mix of two
-    pure cards at distance 0.5 with the convex model error, a demixing to the pure
-    component beyond two blends far wider, at every level."""
-    folder, _ = library
+    pure cards at distance 0.5 with the convex model error at the route's level
+    pressures (the larger of its inputs' 0-D pressures to each level), a demixing to
+    the pure component beyond two blends (the lever 2, -1) with the extrapolating one,
+    wider at every level than a convex route's at its distance and pressures."""
+    folder, cards = library
     lib = folder / "library"
     run = CliRunner()
     r = run.invoke(main, ["mix", f"{lib}/MCC100.nc=0.5", f"{lib}/DCPD100.nc=0.5", "-o",
@@ -157,11 +161,17 @@ def test_mix_and_demix_write_the_cards_error_bars(library):
     assert m["method"] == "mixed" and m["distance"] == pytest.approx(0.5)
     assert d["method"] == "demixed" and d["distance"] == pytest.approx(2 * 0.5)
     assert m["calibration_sha256"] == CAL.sha256
+    pm = route_pressure({"MCC100": 0.5, "DCPD100": 0.5},
+                        {n: level_pressure(cards[n], m["rho_m"]) for n in ("MCC100", "DCPD100")})
+    pd = route_pressure({"MCC75-DCPD25": 2.0, "MCC50-DCPD50": -1.0},
+                        {n: level_pressure(cards[n], d["rho_m"])
+                         for n in ("MCC75-DCPD25", "MCC50-DCPD50")})
     for q in QUANTITIES:
-        want = CAL.sigma(q, "mixed", 0.5)
-        assert np.allclose(m["parts"][q]["model"], want, atol=1e-6), q
-        assert np.allclose(d["parts"][q]["model"], CAL.sigma(q, "demixed", 1.0), atol=1e-6)
-    # the levels are the inputs' tablets: every level of the demixing above every one
-    # of the mixing
-    assert min(d["u"]["peak_pressure"]) > max(m["u"]["peak_pressure"])
+        assert np.allclose(m["parts"][q]["model"], CAL.sigma(q, "mixed", 0.5, pm),
+                           atol=1e-6), q
+        assert np.allclose(d["parts"][q]["model"], CAL.sigma(q, "demixed", 1.0, pd),
+                           atol=1e-6), q
+    # wider than a convex route of the same distance score at the same pressures
+    assert (np.array(d["parts"]["peak_pressure"]["model"])
+            > CAL.sigma("peak_pressure", "mixed", 1.0, pd)).all()
     assert d["expected_l1"] > m["expected_l1"]

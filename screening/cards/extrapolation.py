@@ -110,11 +110,12 @@ def slope_at_start(rho, v) -> float:
     return (v[1] - v[0]) / (rho[1] - rho[0]) if len(rho) >= 2 else 0.0
 
 
-def build_table(rho, values: dict, fill_density: float, alpha: float = 0.03):
+def build_table(rho, values: dict, fill_density: float, alpha=0.03):
     """A card's table from values on supported densities (ascending ``rho``: a
     parametrisation's tablets, a demixed card's fitted nodes) plus the section 3.4
     continuations: down to ``fill_density`` (the quadratics of E and pb,
-    :func:`linear_low` of d and R, nu and beta held) and up to full density
+    :func:`linear_low` of d and R, nu and beta held; ``alpha`` a number, or values on
+    ``rho`` held beyond them) and up to full density
     (:func:`pb_high`, :func:`linear_high`), then d, R, pb made non-decreasing. Returns
     (DPCTable, info dict)."""
     rho = np.asarray(rho, float)
@@ -144,4 +145,7 @@ def build_table(rho, values: dict, fill_density: float, alpha: float = 0.03):
     for k in ("d", "R", "pb"):
         table[k] = np.maximum.accumulate(table[k])
     info = {"pb_high_fit": pb_fit, "n_low": int(low.size), "n_high": int(high.size)}
-    return DPCTable(rho=grid, alpha=np.full(grid.size, float(alpha)), **table), info
+    a = np.asarray(alpha, float)
+    a = np.full(grid.size, float(a)) if a.ndim == 0 else np.concatenate(
+        [np.full(low.size, a[0]), a, np.full(high.size, a[-1])])
+    return DPCTable(rho=grid, alpha=a, **table), info

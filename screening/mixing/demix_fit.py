@@ -18,18 +18,24 @@ Steps, each a least-squares fit over *all* formulations together:
 1. true and fill densities: Eq 24 and its ``1 / (rho_t rho0)`` analogue;
 2. each unknown's loading curve ``e(s) = ln(rho_m(s) / rho0)`` as a function of its own
    stress (Pa): monotone, piecewise linear in ``t = ln(1 + s / 1 MPa)`` with positive
-   increments on :data:`N_NODES` nodes (:class:`LoadingCurve`), fitted with the model's
-   stress partition to every formulation's ``rho_m(sigma)`` (scipy ``least_squares``, a
-   second-difference penalty keeps it smooth); the transfer ratio of each formulation is
-   the model's (Eq 6 read from the formulation's own die-wall stress ratio);
+   increments on :data:`N_NODES` nodes (:class:`LoadingCurve`) spaced evenly in the
+   strain of a first estimate of the curve (:func:`strain_nodes`: even in density, where
+   p_b and E vary, not in log stress, which crowded the dense states into three nodes),
+   fitted with the model's stress partition to every formulation's ``rho_m(sigma)``
+   (scipy ``least_squares``, a second-difference penalty keeps it smooth); the transfer
+   ratio of each formulation is the model's (Eq 6 read from the formulation's own
+   die-wall stress ratio);
 3. with the partition fixed, the elastic recovery ``rho_m / rho >= 1`` of the unknowns from
-   B3, then nu, beta, d, R (B4) and the compliance ``1 / M`` (B5') as piecewise-linear
-   functions of each unknown's density, by bounded linear least squares (scipy
-   ``lsq_linear``) with the physical constraints inside the fit: ``nu`` in [0, 0.449],
-   ``beta`` in [1, 89] degree, ``d`` and ``R`` non-decreasing and >= 0, E non-decreasing
-   and in [:data:`E_MIN`, :data:`E_MAX`], a second-difference penalty (smooth in
-   density). Each formulation's residuals are divided by its scatter (the rms deviation
-   of its per-tablet values about a quadratic in density, at least :data:`SCATTER_FLOOR`);
+   B3, then nu, beta, d, R, alpha (B4) and the compliance ``1 / M`` (B5') as
+   piecewise-linear functions of each unknown's density (on 8-16 nodes, two per tablet
+   spacing of the measured formulations, 16 where all are computed cards:
+   :meth:`_Linear.n_rho`), by bounded linear least squares (scipy ``lsq_linear``) with
+   the physical constraints inside the fit: ``nu`` in [0, 0.449], ``beta`` in [1, 89]
+   degree, ``d`` and ``R`` non-decreasing and >= 0, ``alpha`` in [0, :data:`ALPHA_MAX`],
+   E non-decreasing and in [:data:`E_MIN`, :data:`E_MAX`], a second-difference penalty
+   (smooth in density). Each formulation's residuals are divided by its scatter (the
+   rms deviation of its per-tablet values about a quadratic in density, at least
+   :data:`SCATTER_FLOOR`);
 4. where the data do not determine one of X's parameters (its fit rests on a bound, or the
    data contradict the B4/B5' average by more than :data:`MAX_CHI` scatters), it comes
    from elsewhere and the card says so (``not_determined``, and ``not_determined_from``
@@ -47,7 +53,8 @@ Steps, each a least-squares fit over *all* formulations together:
    :func:`~screening.mixing.physical.physical_problems` is the last guard.
 
 The card carries ``fit_residual`` (rms in rho_m and per parameter, in units of the scatter),
-``supported_rho``, ``not_determined`` and the phases. A route is refused
+``supported_rho`` (the densities of X the data determine, :func:`determined_range`),
+``not_determined`` and the phases. A route is refused
 (:class:`~screening.errors.UserError`) only where the data cannot determine the card: fewer
 formulations than unknown cards, no lever (every formulation holds X at one fraction), or
 X too small a share of every formulation; the message names the formulation that, pressed
@@ -79,24 +86,29 @@ from screening.mixing.transfer import blend_a
 from solver.errors import ParameterError
 from solver.material.dpc import DPCTable
 
-N_NODES = 13            # loading-curve nodes in t = ln(1 + s / S1)
-N_RHO = 8              # density nodes of the parameter functions
+N_NODES = 19            # loading-curve nodes in t = ln(1 + s / S1)
+N_RHO = (8, 16)        # density nodes of the parameter functions: at least, at most
+NODES_PER_TABLET = 2   # nodes per tablet spacing of the measured formulations
 N_SIGMA_FIT = 32       # stress levels per formulation in the loading fit
+N_T_LINEAR = 7         # stress nodes of the recovery and die-wall fits
 S1 = 1e6               # Pa
 RHO_M_SCALE = 0.002    # residual unit of the loading fit (in-die density)
 SMOOTH = 0.1           # weight of the second-difference penalties
+SMOOTH_CURVE = 0.2     # the same for the loading curves (second differences of log slopes)
 NU_MAX = 0.449
 E_MIN = 5e7            # Pa: the fit's bounds on a demixed E
 E_MAX = 6e10
 MIN_SHARE = 0.2        # X must fill at least this share of the die in some formulation
 MIN_LEVER = 0.05       # the spread of X's fractions that separates X from a composite
 MAX_CHI = 4.0          # rms residual (in scatter units) beyond which E, nu are not determined
-SCATTER_FLOOR = {"nu": 0.005, "beta": 0.5, "d": 0.02, "R": 0.01, "E": 0.02}  # abs / rel
+SCATTER_FLOOR = {"nu": 0.005, "beta": 0.5, "d": 0.02, "R": 0.01, "alpha": 0.002,
+                 "E": 0.02}  # abs / rel
+ALPHA_MAX = 0.1        # the fit's bound on the transition-surface parameter alpha
 RELATIVE = {"d", "E"}  # scatter relative to the value
 COMP_TOL = 1e-6
 D_MIN = 1e3            # Pa: a demixed cohesion at or below this rests on its bound
 PRIOR_BOUNDS = {"E": (E_MIN, E_MAX), "d": (1e4, 5e7), "nu": (0.05, 0.40),
-                "beta": (30.0, 75.0), "R": (0.1, 1.5)}
+                "beta": (30.0, 75.0), "R": (0.1, 1.5), "alpha": (0.0, ALPHA_MAX)}
 
 
 class CurveComponent:
@@ -130,8 +142,9 @@ class LoadingCurve:
     """Monotone ``e(s)`` on nodes in ``t = ln(1 + s / S1)``: ``e(t_k) = sum_{j<=k}
     exp(theta_j) dt_j``, linear beyond the last node; rho_m = rho0 exp(e) <= 0.9995."""
 
-    def __init__(self, s_top, rho0, n=N_NODES):
-        self.t_nodes = np.linspace(0.0, np.log1p(s_top / S1), n)
+    def __init__(self, s_top, rho0, n=N_NODES, t_nodes=None):
+        self.t_nodes = np.linspace(0.0, np.log1p(s_top / S1), n) if t_nodes is None \
+            else np.asarray(t_nodes, float)
         self.rho0 = rho0
         self.s = np.concatenate([[0.0], S1 * np.expm1(np.linspace(1e-3, np.log1p(
             3 * s_top / S1), 240))])
@@ -155,6 +168,24 @@ class LoadingCurve:
     def component(self, theta, rho_t):
         e = self.e_of(theta, self.s)
         return CurveComponent(self.s, self.rho0 * np.exp(e), self.rho0, rho_t)
+
+
+def strain_nodes(comp, s_top, n):
+    """``n`` loading-curve nodes in ``t = ln(1 + s / S1)`` from 0 to ``s_top`` (Pa), evenly
+    spaced in the in-die strain of ``comp``'s loading curve (a first estimate of the
+    unknown's): even in density, where p_b and E vary, rather than in log stress, which
+    crowds the dense states into the last few nodes."""
+    e = np.log(comp.rm / comp.rho0)
+    e_s, s_s = e[np.concatenate([[True], np.diff(e) > 0])], comp.s[np.concatenate(
+        [[True], np.diff(e) > 0])]
+    e_top = float(np.interp(s_top, comp.s, e))
+    sk = np.interp(np.linspace(0.0, e_top, n), e_s, s_s)
+    t = np.log1p(np.maximum(sk, 0.0) / S1)
+    t[0], t[-1] = 0.0, np.log1p(s_top / S1)
+    t = np.maximum.accumulate(t)
+    for i in range(1, n):           # at least 1 % of the range between nodes
+        t[i] = max(t[i], t[i - 1] + 0.01 * t[-1] / (n - 1))
+    return t * (np.log1p(s_top / S1) / t[-1])
 
 
 def _hat(x, nodes):
@@ -202,6 +233,18 @@ def _scatter(card, k, floor):
     return max(floor, float(np.sqrt(np.sum((x - fit) ** 2) / (x.size - 3))))
 
 
+def _tablet_spacing(card):
+    """The density spacing (1) a formulation's data resolve: its tablets' (the median
+    step between the per-tablet densities of its parametrisation report), or 0 for a
+    computed card (mixed, diluted: exact functions of density, no tablets)."""
+    try:
+        r = np.unique(np.asarray(json.loads(card.attrs["report"])["rho"], float))
+    except (KeyError, TypeError, ValueError):
+        return 0.0
+    r = r[np.isfinite(r)]
+    return float(np.median(np.diff(r))) if r.size >= 3 else 0.0
+
+
 class Formulation:
     """A known formulation: its card, its phases and its stress levels."""
 
@@ -224,6 +267,7 @@ class Formulation:
         self.rho = self.C.rho(s)
         self.supported = (self.rho >= self.rho_lo - 0.01) & (self.rho <= self.rho_hi + 0.01)
         self.scatter = {k: _scatter(card, k, f) for k, f in SCATTER_FLOOR.items()}
+        self.spacing = _tablet_spacing(card)
         self.comp = composition_of(card)
 
 
@@ -379,12 +423,15 @@ def demix_fit(target: dict[str, float], cards, names=None, *,
             f.a = float(model.a)
     # 2. loading curves of the unknowns
     s_top = max(f.s_top for f in forms)
-    curves = {c: LoadingCurve(s_top, r0[c]) for c in cols}
-    rich = max(forms, key=lambda f: f.w)
-    theta0 = [curves["X"].theta_from(rich.C.s, np.log(rich.C.rm / rich.C.rho0))]
+    # first estimates: X's curve is the richest formulation's, a composite's the poorest
+    # formulation's it enters; the nodes are spaced evenly in that estimate's strain
+    first = {"X": max(forms, key=lambda f: f.w)}
     for k in ukeys:
-        poor = min((f for f in forms if f.phases[1][1] == k), key=lambda f: f.w)
-        theta0.append(curves[k].theta_from(poor.C.s, np.log(poor.C.rm / poor.C.rho0)))
+        first[k] = min((f for f in forms if f.phases[1][1] == k), key=lambda f: f.w)
+    curves = {c: LoadingCurve(s_top, r0[c], t_nodes=strain_nodes(first[c].C, s_top, N_NODES))
+              for c in cols}
+    theta0 = [curves[c].theta_from(first[c].C.s, np.log(first[c].C.rm / first[c].C.rho0))
+              for c in cols]
     nn = N_NODES - 1          # slopes per loading curve
     theta = np.concatenate(theta0)
     D = _second_diff(nn)
@@ -413,7 +460,7 @@ def demix_fit(target: dict[str, float], cards, names=None, *,
     def resid(th):
         cc = components(th)
         r = [resid_form(f, cc) for f in forms]
-        r += [SMOOTH * D @ th[i * nn:(i + 1) * nn] for i in range(len(cols))]
+        r += [SMOOTH_CURVE * D @ th[i * nn:(i + 1) * nn] for i in range(len(cols))]
         return np.concatenate(r)
 
     sizes = [f.sigma.size for f in forms]
@@ -439,7 +486,7 @@ def demix_fit(target: dict[str, float], cards, names=None, *,
                 row += sizes[j]
         row = sum(sizes)
         for c in range(len(cols)):
-            J[row:row + nn - 2, c * nn:(c + 1) * nn] = SMOOTH * D
+            J[row:row + nn - 2, c * nn:(c + 1) * nn] = SMOOTH_CURVE * D
             row += nn - 2
         return J
 
@@ -490,7 +537,8 @@ def demix_fit(target: dict[str, float], cards, names=None, *,
                         f"density; press {richer}")
     nodes = nodes[keep]
     values = {k: v[keep] for k, v in values.items()}
-    table, _ = build_table(nodes, values, r0["X"])
+    table, _ = build_table(nodes, {k: v for k, v in values.items() if k != "alpha"}, r0["X"],
+                           alpha=values["alpha"])
     params = {k: np.asarray(getattr(table, k), float)
               for k in ("E", "nu", "d", "beta", "R", "pb", "alpha")}
     sig = s_x[s_x <= s_top]     # the fitted range: beyond, the 0-D continuation
@@ -525,7 +573,7 @@ def demix_fit(target: dict[str, float], cards, names=None, *,
     card.attrs["not_determined"] = json.dumps(flags)
     card.attrs["not_determined_from"] = json.dumps({k: fit.sources.get(k, "prior")
                                                     for k in flags})
-    card.attrs["supported_rho"] = json.dumps([float(nodes[0]), float(nodes[-1])])
+    card.attrs["supported_rho"] = json.dumps(determined_range(forms, fit.rho_fun["X"], nodes))
     card.attrs["tablet_rho"] = json.dumps([float(nodes[0]), float(nodes[-1])])
     card.attrs["pb_consistency_error"] = float(pb_err)
     card.attrs["loading_singular_values"] = json.dumps([float(sv[0]), float(sv[-1])])
@@ -534,6 +582,31 @@ def demix_fit(target: dict[str, float], cards, names=None, *,
     card.attrs["problems"] = json.dumps([])
     card.attrs["extrapolated_fraction"] = 0.0
     return card
+
+
+def determined_range(forms, rho_x, nodes):
+    """The densities of X the data determine: [lowest, highest] of those that a formulation
+    whose other phases are all known holds X at (one formulation separates X there), or
+    that two formulations sharing one unknown composite hold X at (two unknown cards need
+    two levers; where only one of them reaches, X and the composite trade off and only the
+    smoothing of the fit decides). The fitted nodes span every formulation's reach."""
+    grid = np.linspace(nodes[0], nodes[-1], 400)
+    direct = np.zeros(grid.size, bool)
+    count: dict = {}
+    for f in forms:
+        r = rho_x(f.part.s[0][1:])[f.supported]
+        if r.size == 0:
+            continue
+        inside = (grid >= r.min() - 1e-9) & (grid <= r.max() + 1e-9)
+        comp = [key for kind, key, _ in f.phases if kind == "U"]
+        if not comp:
+            direct |= inside
+        for key in comp:
+            count[key] = count.get(key, 0) + inside.astype(int)
+    ok = direct | np.any([c >= 2 for c in count.values()], axis=0) if count else direct
+    if not ok.any():
+        return [float(nodes[0]), float(nodes[-1])]
+    return [float(grid[ok][0]), float(grid[ok][-1])]
 
 
 def not_determined_text(card) -> str:
@@ -569,13 +642,29 @@ class _Linear:
         self.known = known
         self.rho_fun = {}
 
+    def n_rho(self, width):
+        """Density nodes over ``width`` (1): :data:`NODES_PER_TABLET` per tablet spacing of
+        the measured formulations (their data resolve nothing finer; finer nodes follow
+        each card's own noise), the most of :data:`N_RHO` where all are computed cards."""
+        dx = max((f.spacing for f in self.forms), default=0.0)
+        lo, hi = N_RHO
+        if dx <= 0:
+            return hi
+        return int(np.clip(round(width * NODES_PER_TABLET / dx) + 1, lo, hi))
+
+    def t_nodes(self, n=N_T_LINEAR):
+        """Nodes in ``t`` of the recovery and die-wall fits: ``n`` of X's loading-curve
+        nodes' positions, so even in X's strain as they are."""
+        t = self.curves["X"].t_nodes
+        return np.interp(np.linspace(0, t.size - 1, n), np.arange(t.size), t)
+
     def _index(self, kind, key):
         return self.cols.index("X" if kind == "X" else key)
 
     def recovery(self):
         """Elastic recovery r(s) = rho_m / rho >= 1 of each unknown from B3 (least
         squares): ``1 / rho_F = sum_p phi_p r_p(s_p) / rho_m,p(s_p)``."""
-        tn = np.linspace(0.0, self.curves["X"].t_nodes[-1], 7)
+        tn = self.t_nodes()
         nt = tn.size
         rows, rhs = [], []
         for f in self.forms:
@@ -611,7 +700,7 @@ class _Linear:
         """X's die-wall stress ratio K0(s) on loading: its tangent Poisson ratio
         ``K0 / (1 + K0)`` fitted linearly (``nu_t,F = sum_p y_p nu_t,p``, as Eq 6 mixes
         it) on nodes in ``t``, bounded to [0.2, 0.45]."""
-        tn = np.linspace(0.0, self.curves["X"].t_nodes[-1], 7)
+        tn = self.t_nodes()
         nt = tn.size
         rows, rhs = [], []
         for f in self.forms:
@@ -639,8 +728,8 @@ class _Linear:
                                    nu_t / (1 - nu_t))
 
     def parameters(self):
-        """nu, beta, d, R (B4) and E (B5') of each unknown on density nodes, bounded least
-        squares with the constraints inside; returns X's values, X's nodes, the residuals
+        """nu, beta, d, R, alpha (B4) and E (B5') of each unknown on density nodes, bounded
+        least squares with the constraints inside; returns X's values, X's nodes, the residuals
         (rms in scatter units) and the list of X's constants the data do not determine."""
         nodes = {}
         for c in self.cols:
@@ -651,9 +740,11 @@ class _Linear:
                         got.append(self.rho_fun[c](f.part.s[i][1:])[f.supported])
             allr = np.concatenate(got) if got else np.array([0.5])
             lo, hi = float(np.min(allr)), float(np.max(allr))
-            nodes[c] = np.linspace(lo, max(hi, lo + 0.02), N_RHO)
+            nodes[c] = (lo, max(hi, lo + 0.02))
+        n_rho = self.n_rho(nodes["X"][1] - nodes["X"][0])
+        nodes = {c: np.linspace(lo, hi, n_rho) for c, (lo, hi) in nodes.items()}
         self.nodes = nodes
-        nn = N_RHO
+        nn = nodes["X"].size
         nc = len(self.cols)
         T = np.kron(np.eye(nc), np.tril(np.ones((nn, nn))))  # ramp basis (monotone)
         Dm = np.kron(np.eye(nc), _second_diff(nn))
@@ -699,7 +790,6 @@ class _Linear:
             A, b = system(k)
             Tm = T if monotone else np.eye(nn * nc)
             A_fit = A @ Tm
-            A2 = np.vstack([A_fit * scale, SMOOTH * (Dm @ Tm)])
             b2 = np.concatenate([b, np.zeros(Dm.shape[0])])
             n = A_fit.shape[1]
             if monotone:
@@ -709,7 +799,8 @@ class _Linear:
                     lb[j], ub[j] = lb_first / scale, ub_first / scale
             else:
                 lb, ub = np.full(n, lb_first / scale), np.full(n, ub_first / scale)
-            sol = lsq_linear(A2, b2, bounds=(lb, ub))
+            sol = lsq_linear(np.vstack([A_fit * scale, SMOOTH * (Dm @ Tm)]), b2,
+                             bounds=(lb, ub))
             v = Tm @ sol.x * scale
             res[k] = float(np.sqrt(np.mean((A @ v - b) ** 2)))
             fitted[k] = (A, b, v)
@@ -719,7 +810,9 @@ class _Linear:
         spec = {"nu": (0.0, NU_MAX, False, 0.02, lambda v: (v <= 1e-4) | (v >= NU_MAX - 1e-4)),
                 "beta": (1.0, 89.0, False, 1.0, lambda v: (v <= 1.001) | (v >= 88.999)),
                 "d": (0.0, np.inf, True, 2e5, lambda v: v <= D_MIN),
-                "R": (1e-3, np.inf, True, 0.02, lambda v: v <= 2e-3)}
+                "R": (1e-3, np.inf, True, 0.02, lambda v: v <= 2e-3),
+                # alpha = 0 (no transition surface) is a value, not a bound the data push on
+                "alpha": (0.0, ALPHA_MAX, False, 0.01, lambda v: v >= ALPHA_MAX - 1e-6)}
         for k, (lo, hi, mono, scale, at_bound) in spec.items():
             out[k] = solve(k, lo, hi, mono, scale)
             if at_bound(out[k]).any() or res[k] > MAX_CHI:

@@ -165,9 +165,11 @@ def _knowns(pure, target, other, fractions, model):
 @pytest.mark.parametrize("target, other", [("MCC", "DCPD"), ("DCPD", "STA")])
 def test_demixing_mixtures_returns_the_pure_card(pure, target, other):
     """demix(mix(...)) with the same model gives back the pure card over the densities the
-    mixtures support, with the other pure card known and with it unknown (a composite
-    fitted alongside): the loading curve within 1 %, E, p_b and d within 6 % (measured
-    2.6-5.6 %; the issue's 2 % is not met, docs/notes/blend-model.md)."""
+    data determine (``supported_rho``), with the other pure card known and with it unknown
+    (a composite fitted alongside): the loading curve within 1 % (measured 0.12-0.65 %),
+    E, p_b and d within 2 % (measured 0.6-1.7 %; docs/notes/blend-model.md 6.2). Before
+    (smooth loading curves on nodes even in log stress, 8 density nodes, alpha fixed at
+    0.03): 2.6-5.6 %."""
     model = BlendModel(a=0.45)
     knowns = _knowns(pure, target, other, (0.75, 0.5), model)
     truth = pure[target]
@@ -178,14 +180,14 @@ def test_demixing_mixtures_returns_the_pure_card(pure, target, other):
         r = np.linspace(lo + 0.01, min(hi, 0.85), 20)
         for k in ("E", "pb", "d"):
             err = np.abs(values(d, k, r) / values(truth, k, r) - 1).max()
-            assert err < 0.06, (k, err, len(inputs))
+            assert err < 0.02, (k, err, len(inputs))
         s = np.linspace(0.1, 1.0, 10) * float(np.interp(hi, truth.rho_out.values,
                                                         truth.sigma.values))
         got = np.interp(s, d.sigma.values, d.rho_m_load.values)
         want = np.interp(s, truth.sigma.values, truth.rho_m_load.values)
         assert np.abs(got / want - 1).max() < 0.01
         assert d.attrs["fill_density"] == pytest.approx(truth.attrs["fill_density"], rel=1e-6)
-        assert json.loads(d.attrs["fit_residual"])["rho_m"] < 2.5e-3
+        assert json.loads(d.attrs["fit_residual"])["rho_m"] < 1e-3      # measured 1.5-5.9e-4
 
 
 @pytest.mark.parametrize("target, other", [("MCC", "DCPD"), ("DCPD", "STA")])
@@ -193,8 +195,8 @@ def test_a_modulus_the_averages_do_not_determine_comes_back_from_the_recovery(
         pure, target, other, monkeypatch):
     """demix(mix(...)) with the B5' fit of E declared undetermined: E comes from the pure
     card's own elastic recovery (``ln(rho_m / rho) = p / K``, which the bundled cards obey
-    exactly) within 10 % over the supported densities (measured 4.3-9.6 %, against
-    1.5-5.5 % from B5'), with the other card known and as a composite fitted alongside."""
+    exactly) within 8 % over the supported densities (measured 4.0-7.1 %, against
+    1.1-1.7 % from B5'), with the other card known and as a composite fitted alongside."""
     from screening.mixing import demix_fit
 
     monkeypatch.setattr(demix_fit._Linear, "modulus_undetermined",
@@ -209,7 +211,7 @@ def test_a_modulus_the_averages_do_not_determine_comes_back_from_the_recovery(
         lo, hi = json.loads(d.attrs["supported_rho"])
         r = np.linspace(lo + 0.01, min(hi, 0.85), 20)
         err = np.abs(values(d, "E", r) / values(truth, "E", r) - 1).max()
-        assert err < 0.10, (err, len(inputs))
+        assert err < 0.08, (err, len(inputs))
 
 
 def test_demixing_is_refused_where_the_data_cannot_determine_the_card(pure):
@@ -276,13 +278,12 @@ def test_leave_one_out_starch_is_demixed_with_its_modulus_from_its_elastic_recov
     assert float(np.mean(tab.L1_mean.values)) < 4.0
 
 
-@pytest.mark.xfail(strict=True, reason="E / own E 1.66 at the densest tablet (rho 0.797) on "
-                   "the library with ejection forces (0.84-1.07 below it): the recovery's E "
-                   "rises at the top of its range")
 def test_leave_one_out_starch_modulus_follows_its_own_card(starch_left_out):
     """The demixed STA card's E within 40 % of the self-parametrised card's, compared
     where the data are: up to the densest tablet (out of the die); above it both cards
-    extrapolate. Measured 1-27 % on the library without ejection forces."""
+    extrapolate. Measured E / own E 0.88-1.11 on the library with ejection forces (before
+    the loading-curve nodes were spaced in strain: 0.84-1.07 below the densest tablet and
+    1.66 at it, rho 0.797, where the recovery's E rose at the top of its range)."""
     card, own, ds = starch_left_out
     lo, hi = json.loads(card.attrs["supported_rho"])
     rho_top = float(np.nanmax(np.nanmean(

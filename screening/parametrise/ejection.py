@@ -109,13 +109,15 @@ def sweep_integrals(travel, force, sensor, height, die_diameter: float,
     h = np.broadcast_to(np.asarray(height, float), tr.shape)
     ok = np.isfinite(tr) & np.isfinite(f) & np.isfinite(sr) & np.isfinite(h) & (tr <= s_end)
     tr, f, sr, h = tr[ok], f[ok], sr[ok], h[ok]
-    if tr.size < 3 or not (f.max() > 0):
+    if tr.size < 3:
         return math.nan, math.nan
-    start = int(np.argmax(f >= SLIDING_FRACTION * f.max()))
+    # a tablet that slides out freely (no force above the load cell's noise) starts at once
+    start = int(np.argmax(f >= SLIDING_FRACTION * f.max())) if f.max() > 0 else 0
     tr, f, sr, h = tr[start:], f[start:], sr[start:], h[start:]
     if tr.size < 3 or tr[-1] - tr[0] <= 0:
         return math.nan, math.nan
-    return (float(np.trapezoid(f, tr)),
+    # the load cell reads compression: noise about zero is no friction, not a negative one
+    return (max(float(np.trapezoid(f, tr)), 0.0),
             float(math.pi * die_diameter * np.trapezoid(sr * h, tr)))
 
 
@@ -159,7 +161,7 @@ def sweep_friction(ds: xr.Dataset, per_tablet: bool = False) -> np.ndarray:
         ok = np.isfinite(num) & np.isfinite(den) & (den > 0)
         with np.errstate(invalid="ignore", divide="ignore"):
             mu = np.where(ok, num, 0.0).sum(axis=1) / np.where(ok, den, 0.0).sum(axis=1)
-        return np.where(ok.any(axis=1) & (mu > 0) & np.isfinite(mu), mu, np.nan)
+        return np.where(ok.any(axis=1) & (mu >= 0) & np.isfinite(mu), mu, np.nan)
     with np.errstate(invalid="ignore", divide="ignore"):
         mu = num / den
     return np.where(np.isfinite(mu) & (den > 0), mu, np.nan)

@@ -24,17 +24,18 @@ from tests.screening.parametrise.test_parametrise import D_DIE, TARGETS, dataset
 TOL = {"E": 0.01, "nu": 0.01, "d": 0.01, "beta": 0.01, "pb": 0.01, "R": 0.05}
 
 
-def fem_ejected(table, fill, targets, friction, mesh=(4, 4)):
+def fem_ejected(table, fill, targets, friction, mesh=(4, 4), sweep=False):
     """A noise-free double-ended FE data set with the FE's peak ejection force of each
-    tablet (the same for its two replicates)."""
+    tablet (the same for its two replicates); with ``sweep`` also the ejection curves and
+    the die-wall sensor through the ejection."""
     return dataset(table, fill, targets, true_density=MCC_TRUE_DENSITY, model="fem",
-                   friction=friction, mesh=mesh, eject=True)
+                   friction=friction, mesh=mesh, eject=True, sweep=sweep)
 
 
-@pytest.fixture(scope="module")
-def frictionless():
+@pytest.fixture(scope="module", params=[False, True], ids=["residual", "sweep"])
+def frictionless(request):
     table = with_alpha(mcc_ph102_table())
-    ds, rho_A = fem_ejected(table, 0.30, TARGETS, 0.0)
+    ds, rho_A = fem_ejected(table, 0.30, TARGETS, 0.0, sweep=request.param)
     return table, ds, rho_A
 
 
@@ -152,7 +153,8 @@ def test_no_friction_signal_warns_once_and_leaves_the_cap_alone(frictionless):
     correction of point A (the card is the one --wall-friction 0 gives), one warning that
     says what would identify the friction."""
     table, ds, _ = frictionless
-    plain = ds.drop_vars("F_ejection_max")
+    plain = ds.drop_vars(["F_ejection_max", "eject_travel", "eject_force", "eject_sigma_r"],
+                         errors="ignore")
     with pytest.warns(FrictionNotIdentified) as record:
         card = parametrise(plain, where="x.nc")
     assert len(record) == 1

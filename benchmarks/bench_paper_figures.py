@@ -53,7 +53,7 @@ from screening.mixing.interaction import interaction_table
 from screening.parametrise import FrictionNotIdentified, parametrise
 from screening.simulation.against_data import card_against_data as validate
 from screening.virtual_press.blend import composition_name
-from screening.virtual_press.library import benchmark_library_dir
+from screening.virtual_press.library import benchmark_library_dir, replicate_l1
 from screening.virtual_press.press import press_formulation
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -305,9 +305,10 @@ def loo(lib, cards, rules, mesh):
             if r != "paper":
                 info.append(f"  {name}: {desc}; {model.describe()}")
         rows.append((f"{name} from the other 11", res))
+    variability = 100 * np.mean([replicate_l1(ds)[1] for _, ds in lib.values()])
     return (table("Leave-one-out over the 12 formulations: the planner's route from the 11 "
                   "others, transfer ratio fitted to the blends among them (goal <= 2.5 %; "
-                  "replicate variability 1.99 %)", rows, rules)
+                  f"replicate variability {variability:.2f} %)", rows, rules)
             + "\n routes (tto):\n" + "\n".join(info))
 
 

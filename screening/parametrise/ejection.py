@@ -41,15 +41,17 @@ reads the wall pressure of every height of the side that slides past it, from th
 height it faced at the end of unloading down to the lower face (a double-ended press's
 sensor at mid-height sweeps the lower half). Over that travel, while the tablet is wholly
 in the die and sliding (from the static peak on), the same estimate reads
-``mu = int F ds / (pi D int sigma_s h ds)`` (:func:`sweep_ratio`), with the pressure of
-half the wall instead of one point's: in a blend the point reading depends on the grain
-at the sensor (the residual-state basis misses the virtual press's friction by up to
-+46 % on the library's DCPD-starch blends), the swept one on half the wall's. The push's
-Poisson rise is in both ``F`` and ``sigma_s`` (they are read together); the refinement
-divides by the column model's ratio of the same sweep estimate to its own friction
-(``kappa``: the lower half's pressure differs from the whole wall's while the push
-compresses the tablet from below). Sum over the replicates as above. The card records
-the basis (``ejection_basis``: ``sweep`` or ``residual``).
+``mu = int F ds / (pi D int sigma_s h ds)`` (:func:`sweep_integrals`, over the travel
+:func:`sweep_end`), with the pressure of half the wall instead of one point's: in a
+blend the point reading depends on the grain at the sensor (the residual-state basis
+misses the virtual press's friction by up to +46 % on the library's DCPD-starch blends),
+the swept one on half the wall's. The push's Poisson rise is in both ``F`` and
+``sigma_s`` (they are read together); the refinement divides by the model's ratio of the
+same sweep estimate to its own friction (``kappa``: the lower half of a pushed tablet
+carries less wall pressure than the whole wall). The default on this basis is the FEM's
+kappa (1.02-1.25 on the library): the column's (0.98-0.99) does not have the 2-D wall
+profile (docs/notes/ejection.md, "The sensor sweep"). Sum over the replicates as above.
+The card records the basis (``ejection_basis``: ``sweep`` or ``residual``).
 
 The card carries the simple and the refined value (``wall_friction_ejection_simple``,
 ``wall_friction_ejection``), the per-tablet values in its report (``mu_ejection``,

@@ -72,16 +72,25 @@ def fresh(a) -> str:
                                mesh=a.mesh)
         press_s = time.perf_counter() - t0
         card, truth, mu = estimates(ds, name)
-        line = f"{name:<22}{truth:>8.4f}"
-        for k, v in mu.items():
-            errs[k].append(100 * (v / truth - 1))
-            line += f"{v:>9.4f} {errs[k][-1]:>+5.1f}%"
-        line += f"  {card.attrs['ejection_basis']:<5}  {press_s:6.0f}"
-        lines.append(line)
-        print(line, flush=True)
-    lines.append(f"{'max |error|':<30}" + "".join(
-        f"{np.max(np.abs(v)):>15.1f}%" for v in errs.values()))
+        lines.append(_row(name, truth, mu, errs)
+                     + f"  {card.attrs['ejection_basis']:<5}  {press_s:6.0f}")
+        print(lines[-1], flush=True)
+    lines.append(_max_error(errs))
     return "\n".join(lines)
+
+
+def _row(name, truth, mu, errs) -> str:
+    """A table row: the truth, then each estimate with its error (appended to ``errs``)."""
+    line = f"{name:<22}{truth:>8.4f}"
+    for k, v in mu.items():
+        errs[k].append(100 * (v / truth - 1))
+        line += f"{v:>9.4f} {errs[k][-1]:>+5.1f}%"
+    return line
+
+
+def _max_error(errs) -> str:
+    return f"{'max |error|':<30}" + "".join(f"{np.max(np.abs(v)):>15.1f}%"
+                                            for v in errs.values())
 
 
 def estimates(ds, name):
@@ -110,17 +119,13 @@ def library(a) -> str:
     for p in sorted(benchmark_library_dir().glob("*.nc")):
         t0 = time.perf_counter()
         card, truth, mu = estimates(read_dataset(p), p.stem)
-        line = f"{p.stem:<22}{truth:>8.4f}"
-        for k, v in mu.items():
-            errs[k].append(100 * (v / truth - 1))
-            line += f"{v:>9.4f} {errs[k][-1]:>+5.1f}%"
+        line = _row(p.stem, truth, mu, errs)
         kappa = np.array(json.loads(card.attrs["report"]).get(
             f"kappa_{card.attrs['ejection_model']}", [np.nan]), float)
         lines.append(line + f"  {np.nanmin(kappa):.2f}-{np.nanmax(kappa):.2f}"
                      f"  {time.perf_counter() - t0:6.0f}")
         print(lines[-1], flush=True)
-    lines.append(f"{'max |error|':<30}" + "".join(
-        f"{np.max(np.abs(v)):>15.1f}%" for v in errs.values()))
+    lines.append(_max_error(errs))
     lines.append(f"{'within 10 %':<30}" + "".join(
         f"{int(np.sum(np.abs(v) < 10)):>13d}/{len(v)}" for v in errs.values()))
     return "\n".join(lines)

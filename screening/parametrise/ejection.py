@@ -161,12 +161,21 @@ def sweep_friction(ds: xr.Dataset, per_tablet: bool = False) -> np.ndarray:
                     sweep_end(h_res[i, j], h0, zs, double))
     if per_tablet:
         ok = np.isfinite(num) & np.isfinite(den) & (den > 0)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            mu = np.where(ok, num, 0.0).sum(axis=1) / np.where(ok, den, 0.0).sum(axis=1)
-        return np.where(ok.any(axis=1) & (mu >= 0) & np.isfinite(mu), mu, np.nan)
+        return _replicate_ratio(num, den, ok, zero_ok=True)
     with np.errstate(invalid="ignore", divide="ignore"):
         mu = num / den
     return np.where(np.isfinite(mu) & (den > 0), mu, np.nan)
+
+
+def _replicate_ratio(num: np.ndarray, den: np.ndarray, ok: np.ndarray,
+                     zero_ok: bool) -> np.ndarray:
+    """Per tablet ``sum num / sum den`` over the replicates where ``ok`` (both on
+    (tablet, replicate)); NaN for a tablet with none, or whose ratio is not positive
+    (``zero_ok``: not negative)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mu = np.where(ok, num, 0.0).sum(axis=1) / np.where(ok, den, 0.0).sum(axis=1)
+    keep = (mu >= 0) if zero_ok else (mu > 0)
+    return np.where(ok.any(axis=1) & keep & np.isfinite(mu), mu, np.nan)
 
 
 def residual_state(ds: xr.Dataset) -> tuple[np.ndarray, np.ndarray]:
@@ -223,9 +232,7 @@ def residual_friction(ds: xr.Dataset, per_tablet: bool = False) -> np.ndarray:
         # a sensor left in tension (a grain of a blend) reads no wall pressure: Coulomb
         # needs compression, and in a sum it would cancel the others' readings
         ok = np.isfinite(F) & np.isfinite(wall) & (wall > 0)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            mu = np.where(ok, F, 0.0).sum(axis=1) / np.where(ok, wall, 0.0).sum(axis=1)
-        return np.where(ok.any(axis=1) & (mu > 0) & np.isfinite(mu), mu, np.nan)
+        return _replicate_ratio(F, wall, ok, zero_ok=False)
     with np.errstate(invalid="ignore", divide="ignore"):
         mu = F / wall
     return np.where(np.isfinite(mu) & (s_res > 0), mu, np.nan)

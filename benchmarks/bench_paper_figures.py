@@ -3,7 +3,7 @@ rule (Eq 19-29) as the baseline beside the blend model (issue 13, docs/notes/ble
 
     python benchmarks/bench_paper_figures.py [--library DIR] [--mesh standard]
         [--only friction,fig1,mixing,dilution,demixing,binary,loo,fresh] [--rule tto|paper|both]
-        [--fresh N] [--friction-models simple,column[,fem]]
+        [--fresh N] [--fresh-cache DIR] [--friction-models simple,column[,fem]]
 
 For every formulation of the library (one data set each), with the standard FEM:
 
@@ -45,7 +45,7 @@ import numpy as np
 
 from screening.campaign.errorbars import planner, planner_model
 from screening.cards.card import composition_of
-from screening.data.dataset import read_dataset
+from screening.data.dataset import read_dataset, write_dataset
 from screening.errors import UserError
 from screening.mixing import BlendModel, demix, dilute, mix
 from screening.mixing.demix_fit import not_determined_text
@@ -181,6 +181,8 @@ def main():
                          "estimator), fem")
     ap.add_argument("--rule", default="both", choices=("both", "tto", "paper"))
     ap.add_argument("--fresh", type=int, default=6, help="number of fresh compositions")
+    ap.add_argument("--fresh-cache", default=None,
+                    help="folder of pressed fresh data sets: read if there, written if not")
     a = ap.parse_args()
     lib = load_library(Path(a.library))
     if not lib:
@@ -269,7 +271,7 @@ def main():
     if "loo" in only:
         out.append(loo(lib, cards, rules, a.mesh))
     if "fresh" in only:
-        out.append(fresh(lib, cards, pure, rules, a.mesh, a.fresh))
+        out.append(fresh(lib, cards, pure, rules, a.mesh, a.fresh, a.fresh_cache))
     text = "\n".join(out)
     print(text)
     if set(only) == set(ALL.split(",")) and a.rule == "both":
@@ -331,8 +333,32 @@ def fresh_compositions(library_keys):
         yield c
 
 
-def fresh(lib, cards, pure, rules, mesh, n):
-    """Fresh compositions pressed here (seed :data:`FRESH_SEED`)."""
+def pressed_fresh(c, cache=None):
+    """The data set of fresh composition ``c`` pressed with :data:`FRESH_SEED`; with a
+    ``cache`` folder, read from it if pressed before (a refusal too), else written there."""
+    if cache is None:
+        return press_formulation(c, seed=FRESH_SEED)
+    cache = Path(cache)
+    cache.mkdir(parents=True, exist_ok=True)
+    path, bad = (cache / f"{composition_name(c)}{s}" for s in (".nc", ".refused.json"))
+    if path.is_file():
+        return read_dataset(path)
+    if bad.is_file():
+        raise UserError(json.loads(bad.read_text())["reason"])
+    try:
+        ds = press_formulation(c, seed=FRESH_SEED)
+    except UserError as exc:
+        bad.write_text(json.dumps({"composition": c, "reason": str(exc)}))
+        raise
+    tmp = path.with_suffix(".tmp.nc")
+    write_dataset(ds, tmp)
+    tmp.replace(path)
+    return read_dataset(path)
+
+
+def fresh(lib, cards, pure, rules, mesh, n, cache=None):
+    """Fresh compositions pressed here (seed :data:`FRESH_SEED`; ``cache``: see
+    :func:`pressed_fresh`)."""
     named = {name: cards[k] for k, (name, _) in lib.items()}
     inter = interaction_table(named)
     rows, info, skipped = [], [], []
@@ -342,7 +368,7 @@ def fresh(lib, cards, pure, rules, mesh, n):
         name = composition_name(c)
         t0 = time.perf_counter()
         try:
-            ds = press_formulation(c, seed=FRESH_SEED)
+            ds = pressed_fresh(c, cache)
         except UserError as exc:     # the virtual press itself cannot press it: next one
             skipped.append(f"  {name}: not pressed ({exc})")
             continue

@@ -92,6 +92,7 @@ NODES_PER_TABLET = 2   # nodes per tablet spacing of the measured formulations
 N_SIGMA_FIT = 32       # stress levels per formulation in the loading fit
 N_T_LINEAR = 7         # stress nodes of the recovery and die-wall fits
 S1 = 1e6               # Pa
+START_SCALES = (1.25, 1.0, 0.85, 0.7, 0.55, 0.4)  # strain factors of the first estimates
 RHO_M_SCALE = 0.002    # residual unit of the loading fit (in-die density)
 SMOOTH = 0.1           # weight of the second-difference penalties
 SMOOTH_CURVE = 0.2     # the same for the loading curves (second differences of log slopes)
@@ -186,6 +187,27 @@ def strain_nodes(comp, s_top, n):
     for i in range(1, n):           # at least 1 % of the range between nodes
         t[i] = max(t[i], t[i - 1] + 0.01 * t[-1] / (n - 1))
     return t * (np.log1p(s_top / S1) / t[-1])
+
+
+def _scaled_start(theta, resid, n_curves, nn, scales=START_SCALES):
+    """A second start of the loading fit: the first estimates of the curves, each one's
+    strain scaled in turn by the factor of :data:`START_SCALES` that fits the
+    formulations best (one residual evaluation per factor). The fit runs from both starts
+    and keeps the better end. A formulation's own curve is a poor start for a stiff
+    component: from it the fit of the leave-one-out DCPD stalled at 36 times the cost
+    (xtol on a kink of the piecewise-linear curves) for some transfer ratios (0.42, 0.45)
+    and not for others (0.40, 0.48); the scaled start alone ends worse on smooth
+    mixtures (rho_m rms 1.4e-3 against 5e-4)."""
+    theta = theta.copy()
+    for c in range(n_curves):
+        sl = slice(c * nn, (c + 1) * nn)
+        costs = []
+        for k in scales:
+            t = theta.copy()
+            t[sl] += np.log(k)
+            costs.append(float(np.sum(resid(t) ** 2)))
+        theta[sl] += np.log(scales[int(np.argmin(costs))])
+    return theta
 
 
 def _hat(x, nodes):
@@ -490,8 +512,14 @@ def demix_fit(target: dict[str, float], cards, names=None, *,
             row += nn - 2
         return J
 
-    sol = least_squares(resid, theta, jac=jac, method="trf", x_scale=1.0,
-                        max_nfev=40 * nn)
+    sol = None
+    for start in (theta, _scaled_start(theta, resid, len(cols), nn)):
+        if sol is not None and np.array_equal(start, theta):
+            break
+        s2 = least_squares(resid, start, jac=jac, method="trf", x_scale=1.0,
+                           max_nfev=40 * nn)
+        if sol is None or s2.cost < sol.cost:
+            sol = s2
     theta = sol.x
     J = sol.jac[: sum(sizes), :nn]
     sv = np.linalg.svd(J, compute_uv=False)

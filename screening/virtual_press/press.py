@@ -34,7 +34,10 @@ with a list of densities, each unloading branching from the loading). A fill the
 cannot press (a blend whose soft component reaches full density locally) is discarded
 and a new one drawn, up to :data:`MAX_ATTEMPTS` times (``redrawn_fills`` attribute); a
 compaction still failing then is left out: NaN curve and tablet values, its FE status in
-the provenance (``fem_status``), counted in the ``failed_compactions`` attribute.
+the provenance (``fem_status``), counted in the ``failed_compactions`` attribute. The
+press unloads to zero punch force (``compact_fem(released_fraction=0)``): an unloading
+that stalls on a plateau of small punch stress, which a card's simulation counts as
+released, is a fill it cannot press, as when its library was pressed.
 
 Replicates (the paper's mean pairwise L1 between replicates: 1.85 %)
 ---------------------------------------------------------------------
@@ -190,7 +193,8 @@ def plan_targets(bl: Blend, tablets: int, *, mesh="coarse", seed: int = 0,
     h0 = fill_height_for(bl.fill_density)
     res = compact_fem(list(bl.tables), fill_e, card=card, to_pressure=p_max,
                       friction=bl.friction, double_ended=True, mesh=mesh, fill_height=h0,
-                      die_diameter=DIE_DIAMETER, punch_speed=PUNCH_SPEED)
+                      die_diameter=DIE_DIAMETER, punch_speed=PUNCH_SPEED,
+                      released_fraction=0.0)
     if res.attrs["status"] != "ok":
         raise UserError(f"virtual press: the pilot compaction of {bl.composition} failed: "
                         f"{res.attrs['status']}")
@@ -299,7 +303,7 @@ def _one_replicate(bl: Blend, targets, rng, *, mesh, assignment, h0, hardness, f
                       double_ended=double_ended, mesh=mesh, fill_height=h0,
                       die_diameter=DIE_DIAMETER, punch_speed=PUNCH_SPEED,
                       sensor_height=None if double_ended else SINGLE_ENDED_SENSOR,
-                      max_wall_time=max_wall_time, eject=eject)
+                      max_wall_time=max_wall_time, eject=eject, released_fraction=0.0)
     y_actual = np.bincount(card, weights=vol, minlength=len(bl.y0)) / vol.sum()
     return res, dict(mass=mass, solid_volume=solid_volume, rho0=rho0, pb_factor=pb_factor,
                      card=card,

@@ -51,6 +51,10 @@ from .newton import Solver, State
 from .outputs import Recorder, fields_on_grid, punch_forces
 
 UNLOAD_OVERSHOOT = 0.01  # end of unloading: punch tension kept when the cut to 0 fails
+# an unloading that cannot go on (no increment converges, or the increments run out) with
+# the punch stress below this fraction of the peak counts as released (the residual state
+# of the parametrisation, screening.parametrise.ejection.RESIDUAL_FRACTION)
+RELEASED_FRACTION = 0.02
 MIN_CUTBACK = 1e-5       # smallest increment, relative to the nominal one
 # loading increments (solver.fem.increments): the curve's interpolation error per increment
 # relative to the stress scale, and the largest increment relative to a hundredth of the
@@ -165,6 +169,7 @@ def compact_fem(
     die_top: float = 0.0,
     eject_friction=None,
     release_length: float | None = None,
+    released_fraction: float = RELEASED_FRACTION,
 ):
     """Axisymmetric FE die compaction of one formulation to one or several targets.
 
@@ -188,6 +193,10 @@ def compact_fem(
     default :data:`solver.fem.eject.DIE_EXIT`) the length over which a wall node's
     reaction is released at the die exit. Adds the ``eject`` steps, the ejection curves and
     diagnostics (:data:`solver.schema.STATE_VARS`) and the ``eject`` field stage.
+
+    ``released_fraction``: an unloading that cannot go on counts as released below this
+    fraction of the peak punch stress (:func:`unload_stage`; 0: only a release to zero);
+    each result records the stress left (``unload_residual``, a fraction of the peak).
 
     Returns one result Dataset (:mod:`solver.schema`) per target: a single Dataset for a
     scalar target, else a list. ``status`` is ``ok`` or why the run stopped; a failed run
@@ -219,13 +228,14 @@ def compact_fem(
         b = load.branches[i]
         rows = base_rows[:b.n_rows]
         fields = {"load": fields_on_grid(die.model, b.state, *field_grid)}
-        status = "ok"
+        status, residual = "ok", float("nan")
         t0 = _time.perf_counter()
         if unload:
             die.solver.state = b.state.copy()
             die.solver.last_dU, die.solver.last_dtop = b.last_dU, b.last_dtop
             die.recorder.rows = list(rows)
-            status = unload_stage(die, tables, card, unload_increments, max_wall_time)
+            status, residual = unload_stage(die, tables, card, unload_increments,
+                                            max_wall_time, released_fraction)
             rows = die.recorder.rows
             fields["unload"] = fields_on_grid(die.model, die.solver.state, *field_grid)
         ejected = None
@@ -238,6 +248,8 @@ def compact_fem(
         results.append(_result(die, rows, fields, status if load.status == "ok" else
                                load.status, load.wall_time + _time.perf_counter() - t0,
                                ejected=ejected, **meta))
+        # the punch stress left at the end of unloading / peak (0: released; NaN: none)
+        results[-1].attrs["unload_residual"] = float(residual)
     return results[0] if scalar else results
 
 
@@ -389,33 +401,51 @@ def cut_to_stress(die: Die, step, goal, new, info, tol, accept):
     return None, "secant on the last increment did not converge", step
 
 
-def unload_stage(die: Die, tables, card, n_unload: int, max_wall_time: float) -> str:
+def unload_stage(die: Die, tables, card, n_unload: int, max_wall_time: float,
+                 released_fraction: float = RELEASED_FRACTION) -> tuple[str, float]:
     """Raise the upper punch until its force is zero; returns the status string.
 
     The nominal increment releases the peak stress elastically in ``n_unload`` steps
     (constrained modulus of the predominant card at the mean density). The last
     increment is cut back to zero punch stress (:func:`cut_to_stress`); when no shorter
     increment converges, the whole one is kept if its punch tension is below
-    ``UNLOAD_OVERSHOOT`` of the peak stress."""
+    ``UNLOAD_OVERSHOOT`` of the peak stress.
+
+    An unloading that cannot go on (no increment converges any more, or the increments
+    run out) is released if the punch stress is below ``released_fraction`` (default
+    :data:`RELEASED_FRACTION`) of the peak: a plateau, where the tablet's top yields in
+    shear in extension (the radial stress held by the die, the axial one released) and
+    follows the rising punch plastically at a nearly constant small stress while Newton
+    creeps (the demixed starch
+    card of Fig 6 sat at 0.9 % of the peak for 20 nominal increments). A compaction
+    simulator's decompression also ends at a force threshold. Only unloadings that
+    failed before end differently: every other one is unchanged.
+
+    Returns ``(status, residual)``: ``residual`` the punch stress left, as a fraction of
+    the peak (0 when released to zero)."""
     solver, rec, model = die.solver, die.recorder, die.model
     t0 = _time.perf_counter()
     peak = die.sigma_top(solver.state)
     if peak <= 0:
-        return "ok"
+        return "ok", 0.0
     t = tables[int(np.bincount(card).argmax())].at(float(solver.state.rho.mean()))
     M = float(constrained_modulus(t["E"], t["nu"]))
     h = model.height + solver.state.U[model.top_z[0]]
     du_nominal = peak / M * h / n_unload
     du = du_nominal
     solver.last_dtop = 0.0
+    s_now = peak
     for _ in range(20 * n_unload):
         if _time.perf_counter() - t0 > max_wall_time:
-            return f"wall-clock budget of {max_wall_time:g} s exceeded during unloading"
+            return f"wall-clock budget of {max_wall_time:g} s exceeded during unloading", \
+                s_now / peak
         new, info = solver.step(du)
         if new is None:
             du *= 0.5
             if du < 1e-6 * du_nominal:
-                return f"unloading stopped: {info}"
+                if s_now <= released_fraction * peak:
+                    return "ok", s_now / peak
+                return f"unloading stopped: {info}", s_now / peak
             continue
         s = die.sigma_top(new)
         if s <= 1e-9 * peak:
@@ -425,17 +455,20 @@ def unload_stage(die: Die, tables, card, n_unload: int, max_wall_time: float) ->
                 if cut is not None:
                     new, info, du = cut, why, du_cut
                 elif s < -UNLOAD_OVERSHOOT * peak:
-                    return f"unloading stopped: {why}"
+                    return f"unloading stopped: {why}", s_now / peak
                 # else: shorter increments fail where the whole one converged (a point
                 # reaching the shear apex as the punch lets go); keep its small tension
             solver.accept(new, du)
             rec.record(new, STAGE_UNLOAD)
-            return "ok"
+            return "ok", 0.0
         solver.accept(new, du)
         rec.record(new, STAGE_UNLOAD)
+        s_now = s
         if info <= 4:
             du = min(du * 1.5, du_nominal)
-    return "unloading did not release the punch force"
+    if s_now <= released_fraction * peak:
+        return "ok", s_now / peak
+    return "unloading did not release the punch force", s_now / peak
 
 
 def _result(die: Die, rows, fields: dict, status: str, wall: float, *, fill_height,

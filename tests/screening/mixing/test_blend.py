@@ -286,3 +286,39 @@ def test_leave_one_out_starch_modulus_follows_its_own_card(starch_left_out):
     r = np.linspace(lo + 0.01, min(hi, rho_top), 12)
     ratio = values(card, "E", r) / values(own, "E", r)
     assert np.all(np.abs(ratio - 1) < 0.4), ratio
+
+
+def test_fig6_starch_route_runs_on_the_fem(library_cards):
+    """STA demixed from MCC33-DCPD33-STA33 and MCC25-DCPD25-STA50 (Fig 6's starch route,
+    default model): the FEM simulates every tablet of STA100's data set. One tablet's
+    unloading stalls on a plateau of punch stress below 1 % of the peak (the top yields in
+    shear in extension and follows the punch); the FEM counts it as released there
+    (``RELEASED_FRACTION``, 2 %) where it used to stop with "Newton did not converge".
+    The FEM's L1 against the data within 0.3
+    points of the column model's, which has no such stall (measured 2.29 and 2.32 %)."""
+    from screening.simulation.against_data import card_against_data
+
+    names = ["MCC33-DCPD33-STA33", "MCC25-DCPD25-STA50"]
+    card = demix({"STA": 1.0}, [library_cards[n][0] for n in names], names)
+    ds = library_cards["STA100"][1]
+    fem = card_against_data(card, ds, model="fem")
+    col = card_against_data(card, ds, model="column")
+    assert set(fem.status.values.tolist()) == {"ok"}
+    assert abs(float(fem.L1_mean.mean()) - float(col.L1_mean.mean())) < 0.3
+    assert float(fem.L1_mean.mean()) < 6.9
+
+
+def test_leave_one_out_dcpd_fit_does_not_stall(library_cards):
+    """DCPD100 demixed from the 11 other formulations with a transfer ratio where the
+    loading fit from the richest formulation's curve stalled (a = 0.45: rho_m rms 0.028,
+    the card's p_b 20-31 % low and the column L1 9.3 %): the second start (curves scaled
+    to fit) reaches the fit of the neighbouring ratios (rho_m rms 0.004; column L1
+    1.97-2.10 % for a = 0.40-0.45, against 1.62 % for DCPD100's own card)."""
+    from screening.simulation.against_data import card_against_data
+
+    names = [n for n in library_cards if n != "DCPD100"]
+    card = demix({"DCPD": 1.0}, [library_cards[n][0] for n in names], names,
+                 model=BlendModel(a=0.45))
+    assert json.loads(card.attrs["fit_residual"])["rho_m"] < 0.008
+    tab = card_against_data(card, library_cards["DCPD100"][1], model="column")
+    assert float(np.mean(tab.L1_mean.values)) < 3.0

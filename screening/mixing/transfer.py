@@ -37,7 +37,8 @@ def pair_key(a: str, b: str) -> str:
 def blend_a(labels, y0, a, default):
     """The blend's transfer ratio from pair values ``a`` (a mapping pair_key -> a_ij).
 
-    ``default`` (a number or a callable of the partition) for pairs without a value. With
+    ``default`` (a number, an array on the blend's stresses, or a callable of the
+    partition) for pairs without a value. With
     a callable default the result is a callable too (each pair's weight times its value or
     the default's value on the path)."""
     terms, missing, den = [], 0.0, 0.0
@@ -58,4 +59,5 @@ def blend_a(labels, y0, a, default):
         return fixed
     if callable(default):
         return lambda part: fixed + share * default(part)
-    return fixed + share * float(default)
+    d = np.asarray(default, float)     # a number, or values on the blend's stresses
+    return fixed + share * (float(d) if d.ndim == 0 else d)

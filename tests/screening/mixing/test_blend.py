@@ -322,3 +322,17 @@ def test_leave_one_out_dcpd_fit_does_not_stall(library_cards):
     assert json.loads(card.attrs["fit_residual"])["rho_m"] < 0.008
     tab = card_against_data(card, library_cards["DCPD100"][1], model="column")
     assert float(np.mean(tab.L1_mean.values)) < 3.0
+
+
+def test_demixing_with_pair_values_and_the_eq6_default(pure):
+    """A pair without a value takes Eq 6 in the demixing fit too (there it is an array on
+    each formulation's stresses, which the pair weighting used to ``float()``): the
+    DCPD+STA pair missing from ``{"DCPD+MCC": 0.45}`` gives the same card as the model
+    with Eq 6 throughout."""
+    knowns = _knowns(pure, "DCPD", "STA", (0.75, 0.5), BlendModel())
+    pairs = BlendModel(a={"DCPD+MCC": 0.45, "default": "tangent-sc"})
+    got = demix({"DCPD": 1.0}, knowns + [pure["STA"]], model=pairs)
+    want = demix({"DCPD": 1.0}, knowns + [pure["STA"]], model=BlendModel())
+    r = np.linspace(*json.loads(want.attrs["supported_rho"]), 12)
+    for k in ("E", "pb", "d"):
+        np.testing.assert_allclose(values(got, k, r), values(want, k, r), rtol=1e-9)

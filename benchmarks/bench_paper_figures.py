@@ -121,8 +121,9 @@ def table(title, rows, rules):
             cells += f"{m:>9.2f} +- {s:<4.2f}" if np.isfinite(m) else f"{'failed':>16}"
         v = np.nanmean([res[r][2] for r in rules]) if any(np.isfinite(res[r][2])
                                                            for r in rules) else float("nan")
-        st = " | ".join(f"{r}: {res[r][4]}" for r in rules if res[r][4] != "ok")
-        lines.append(f"{label:<52}{cells}{v:>10.2f}%  {st[:200] or 'ok'}")
+        # each rule's status, so that the last rule's refusal is not cut off by the first's
+        st = " | ".join(f"{r}: {res[r][4][:150]}" for r in rules if res[r][4] != "ok")
+        lines.append(f"{label:<52}{cells}{v:>10.2f}%  {st or 'ok'}")
     cells = ""
     counts = []
     for r in rules:

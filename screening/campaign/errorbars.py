@@ -13,9 +13,11 @@ benchmarks use it).
 
 The cube (:mod:`screening.campaign.cube`) gets, for each headline summary ``X`` on
 (sample, level) (``peak_pressure``, ``rho_out``, ``tensile_strength``,
-``residual_sigma_r``), ``X_std``: the standard uncertainty in ``X``'s units (``u |X|``),
-``standard_name`` ``"X standard_error"`` (CF's standard-name modifier) and ``X``'s
-attribute ``ancillary_variables = "X_std"``; and per sample ``expected_l1`` (Eq 30, per
+``residual_sigma_r``), ``X_std``: the standard uncertainty in ``X``'s units
+(``u |X|``), linked by ``X``'s attribute ``ancillary_variables = "X_std"`` (CF 3.4) and
+named by its ``long_name``; no
+``standard_name``: CF's ``standard_error`` modifier qualifies a name of the CF standard
+name table, and ``X`` is not one; and per sample ``expected_l1`` (Eq 30, per
 cent) and ``uncertainty_source`` (the composition's own scatter: ``replicates`` when
 measured, else ``default``).
 """
@@ -247,7 +249,7 @@ def cube_variables(samples: list[dict], summaries: dict, long_names: dict) -> di
                 std[i] = rel * np.abs(v[i])
         units, long = long_names[q]
         out[std_name(q)] = (("sample", "level"), std, {
-            "units": units, "standard_name": f"{q} standard_error",
+            "units": units,
             "long_name": f"standard uncertainty of {long}",
             "comment": "sqrt(replicate^2 + propagated^2 + model^2) of the sample's route "
                        "(docs/notes/uncertainty.md)"})

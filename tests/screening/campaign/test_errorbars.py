@@ -99,7 +99,9 @@ def test_cube_has_cf_ancillary_uncertainty_variables(tmp_path):
     for q in QUANTITIES:
         std = q + "_std"
         assert cube[q].attrs["ancillary_variables"] == std
-        assert cube[std].attrs["standard_name"] == f"{q} standard_error"
+        # not a CF standard name, so no standard_name "X standard_error" (CF 3.3)
+        assert "standard_name" not in cube[std].attrs and "standard_name" not in cube[q].attrs
+        assert cube[std].attrs["long_name"].startswith("standard uncertainty of")
         assert cube[std].attrs["units"] == cube[q].attrs["units"]
         for i, smp in enumerate(m["samples"]):
             want = np.array(smp["uncertainty"]["u"][q]) * np.abs(cube[q].values[i])

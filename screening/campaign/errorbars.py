@@ -15,11 +15,10 @@ The cube (:mod:`screening.campaign.cube`) gets, for each headline summary ``X`` 
 (sample, level) (``peak_pressure``, ``rho_out``, ``tensile_strength``,
 ``residual_sigma_r``), ``X_std``: the standard uncertainty in ``X``'s units
 (``u |X|``), linked by ``X``'s attribute ``ancillary_variables = "X_std"`` (CF 3.4) and
-named by its ``long_name``; no
-``standard_name``: CF's ``standard_error`` modifier qualifies a name of the CF standard
-name table, and ``X`` is not one; and per sample ``expected_l1`` (Eq 30, per
-cent) and ``uncertainty_source`` (the composition's own scatter: ``replicates`` when
-measured, else ``default``).
+named by its ``long_name``; no ``standard_name``: CF's ``standard_error`` modifier
+qualifies a name of the CF standard name table, and ``X`` is not one; and per sample
+``expected_l1`` (Eq 30, per cent) and ``uncertainty_source`` (the composition's own
+scatter: ``replicates`` when measured, else ``default``).
 """
 
 from __future__ import annotations

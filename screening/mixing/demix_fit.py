@@ -512,14 +512,10 @@ def demix_fit(target: dict[str, float], cards, names=None, *,
             row += nn - 2
         return J
 
-    sol = None
-    for start in (theta, _scaled_start(theta, resid, len(cols), nn)):
-        if sol is not None and np.array_equal(start, theta):
-            break
-        s2 = least_squares(resid, start, jac=jac, method="trf", x_scale=1.0,
-                           max_nfev=40 * nn)
-        if sol is None or s2.cost < sol.cost:
-            sol = s2
+    scaled = _scaled_start(theta, resid, len(cols), nn)
+    starts = [theta] if np.array_equal(scaled, theta) else [theta, scaled]
+    sol = min((least_squares(resid, t, jac=jac, method="trf", x_scale=1.0, max_nfev=40 * nn)
+               for t in starts), key=lambda r: r.cost)
     theta = sol.x
     J = sol.jac[: sum(sizes), :nn]
     sv = np.linalg.svd(J, compute_uv=False)

@@ -54,7 +54,9 @@ profile (docs/notes/ejection.md, "The sensor sweep"). Sum over the replicates as
 The card records the basis (``ejection_basis``: ``sweep`` or ``residual``).
 
 The card carries the simple and the refined value (``wall_friction_ejection_simple``,
-``wall_friction_ejection``), the per-tablet values in its report (``mu_ejection``,
+``wall_friction_ejection``), the refined value's standard error from the fill-to-fill
+scatter (``wall_friction_ejection_se``: :func:`friction_standard_error`, scaled by the
+refinement's ratio), the per-tablet values in its report (``mu_ejection``,
 ``mu_ejection_<model>``, ``kappa_<model>``) and the iterations.
 """
 
@@ -210,6 +212,30 @@ def simple_friction(ds: xr.Dataset, per_tablet: bool = False) -> np.ndarray:
     if has_sensor_sweep(ds):
         return sweep_friction(ds, per_tablet)
     return residual_friction(ds, per_tablet)
+
+
+def friction_standard_error(ds: xr.Dataset) -> float:
+    """The standard error (1, absolute) of the unrefined estimate's tablet mean
+    (:func:`simple_friction`, per tablet, averaged), from the fill-to-fill scatter: the
+    jackknife over the replicates, ``sqrt((n - 1) / n sum (mu_(-j) - mean)^2)`` with
+    ``mu_(-j)`` the estimate without replicate ``j``. One fill serves all tablets (the
+    replicates are the independent draws), and the estimate is a ratio of sums, whose
+    jackknife is the standard error estimate. A heterogeneous blend's sweep reads the
+    grains of half one wall column, so it scatters 13-15 % from fill to fill (the
+    library's MCC25-DCPD50-STA25; a pure powder's 3-4 %). NaN with fewer than 3
+    replicates that give an estimate."""
+    nr = ds.sizes["replicate"]
+    loo = []
+    for j in range(nr):
+        keep = [k for k in range(nr) if k != j]
+        v = simple_friction(ds.isel(replicate=keep), per_tablet=True)
+        if np.isfinite(v).any():
+            loo.append(float(np.nanmean(v)))
+    if len(loo) < 3:
+        return math.nan
+    loo = np.asarray(loo)
+    n = loo.size
+    return float(math.sqrt((n - 1) / n * np.sum((loo - loo.mean()) ** 2)))
 
 
 def residual_friction(ds: xr.Dataset, per_tablet: bool = False) -> np.ndarray:

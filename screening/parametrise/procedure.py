@@ -35,7 +35,7 @@ from screening.data.scatter import scatter_attrs
 from screening.errors import UserError
 from screening.io.composition import composition_from_json
 from screening.parametrise.compaction import NOISE
-from screening.parametrise.ejection import EJECTION_MODELS, refine
+from screening.parametrise.ejection import EJECTION_MODELS, friction_standard_error, refine
 from screening.parametrise.ejection import basis as ejection_basis
 from screening.parametrise.loading_curve import loading_curves
 from screening.parametrise.table import (
@@ -128,7 +128,9 @@ def parametrise(ds: xr.Dataset, *, alpha: float = 0.03, where: str = "data set",
     The per-tablet report (:func:`parametrise_report`) is attached as the JSON
     attribute ``report``; every friction estimate as ``wall_friction_janssen``,
     ``wall_friction_paper``, ``wall_friction_ejection_simple`` and
-    ``wall_friction_ejection``.
+    ``wall_friction_ejection``, with ``wall_friction_ejection_se`` the refined value's
+    standard error from the fill-to-fill scatter
+    (:func:`~screening.parametrise.ejection.friction_standard_error`).
     """
     if friction not in FRICTION_CHOICES:
         raise UserError(f"{where}: friction = {friction!r}, expected one of "
@@ -148,7 +150,9 @@ def parametrise(ds: xr.Dataset, *, alpha: float = 0.03, where: str = "data set",
     rep = parametrise_report(ds, friction=friction, wall_friction=wall_friction, **opts)
     used = rep.attrs["wall_friction_estimator"]
     simple = _mean(rep["mu_ejection"].values)
-    ejection = {"wall_friction_ejection_simple": simple, "wall_friction_ejection": simple}
+    se = friction_standard_error(ds) if used == "ejection" else float("nan")
+    ejection = {"wall_friction_ejection_simple": simple, "wall_friction_ejection": simple,
+                "wall_friction_ejection_se": se}
     if used == "ejection" and ejection_model != "simple":
         def card_for(mu):
             r = parametrise_report(ds, wall_friction=mu, **opts)
@@ -163,6 +167,8 @@ def parametrise(ds: xr.Dataset, *, alpha: float = 0.03, where: str = "data set",
         report[f"kappa_{ejection_model}"] = _listed(fit["model_run"]["kappa"])
         report[f"mu_ejection_{ejection_model}_force_match"] = _listed(fit["mu_force_match"])
         ejection.update(wall_friction_ejection=fit["mu"],
+                        wall_friction_ejection_se=se * fit["mu"] / simple if simple > 0
+                        else se,
                         ejection_iterations=fit["iterations"],
                         ejection_converged=int(fit["converged"]),
                         ejection_history=json.dumps(fit["history"]))

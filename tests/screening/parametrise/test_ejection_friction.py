@@ -13,6 +13,7 @@ from screening.cards.mcc_ph102 import MCC_TRUE_DENSITY, mcc_ph102_table
 from screening.errors import UserError
 from screening.parametrise import FrictionNotIdentified, parametrise, parametrise_report
 from screening.parametrise.ejection import (
+    friction_standard_error,
     residual_state,
     simple_friction,
     sweep_end,
@@ -217,3 +218,30 @@ def test_the_virtual_press_friction_from_its_ejection_forces(name):
     assert card.attrs["wall_friction_estimator"] == "ejection"
     assert card.attrs["ejection_basis"] == "sweep" and card.attrs["ejection_model"] == "fem"
     assert abs(mu / truth - 1) < 0.10
+
+
+def test_the_friction_standard_error_is_the_jackknife_of_the_fills():
+    """The fill-to-fill standard error of the ejection friction: 0 for identical fills;
+    for fills whose ejection forces are one fill's times f_j the estimate (a ratio of
+    sums) is mu f_mean, and its jackknife is exactly the standard error of a mean,
+    ``mu sd(f) / sqrt(n)``. On the library's cards it is carried, scaled to the refined
+    value, as ``wall_friction_ejection_se`` (0.9-6.0 % of the estimate; the miss of
+    HIGH is +14.0 % at 3.8 %)."""
+    import xarray as xr
+
+    one = library_dataset("MCC100").isel(replicate=[0])
+    n = 8
+    same = xr.concat([one] * n, dim="replicate", data_vars="all")
+    mu = float(np.nanmean(simple_friction(same, per_tablet=True)))
+    assert friction_standard_error(same) == pytest.approx(0.0, abs=1e-12 * mu)
+    f = 1 + 0.1 * np.sin(np.arange(n))
+    scaled = same.copy(deep=True)
+    for k in ("eject_force", "F_ejection_max"):
+        scaled[k] = scaled[k] * xr.DataArray(f, dims="replicate")
+    assert float(np.nanmean(simple_friction(scaled, per_tablet=True))) == pytest.approx(
+        mu * f.mean(), rel=1e-9)
+    assert friction_standard_error(scaled) == pytest.approx(
+        mu * f.std(ddof=1) / math.sqrt(n), rel=1e-9)
+    card = library_card("MCC25-DCPD50-STA25")
+    se, mu_card = card.attrs["wall_friction_ejection_se"], card.attrs["wall_friction"]
+    assert 0 < se < 0.1 * mu_card

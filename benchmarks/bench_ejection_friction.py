@@ -114,7 +114,8 @@ def library(a) -> str:
 
     lines = ["The benchmark library (screening/virtual_press/benchmark), default options",
              f"{'formulation':<22}{'truth':>8}{'sweep':>16}{'default':>16}"
-             f"{'residual':>16}{'paper':>16}  kappa (fem)  parametrise s"]
+             f"{'residual':>16}{'paper':>16}  kappa (fem)  parametrise s   se(default)  "
+             "error / se"]
     errs = {"sweep": [], "default": [], "residual": [], "paper": []}
     for p in sorted(benchmark_library_dir().glob("*.nc")):
         t0 = time.perf_counter()
@@ -122,8 +123,10 @@ def library(a) -> str:
         line = _row(p.stem, truth, mu, errs)
         kappa = np.array(json.loads(card.attrs["report"]).get(
             f"kappa_{card.attrs['ejection_model']}", [np.nan]), float)
+        se = float(card.attrs.get("wall_friction_ejection_se", np.nan))
         lines.append(line + f"  {np.nanmin(kappa):.2f}-{np.nanmax(kappa):.2f}"
-                     f"  {time.perf_counter() - t0:6.0f}")
+                     f"  {time.perf_counter() - t0:13.0f}  {100 * se / mu['default']:10.1f} %"
+                     f"  {(mu['default'] - truth) / se:+10.1f}")
         print(lines[-1], flush=True)
     lines.append(_max_error(errs))
     lines.append(f"{'within 10 %':<30}" + "".join(

@@ -183,9 +183,10 @@ def test_no_friction_signal_warns_once_and_leaves_the_cap_alone(frictionless):
 # data set's wall_friction), docs/notes/ejection.md, "The sensor sweep". Any above 10 % is
 # a strict xfail, so that a better estimator shows up here.
 HIGH: dict[str, tuple[float, str]] = {
-    "MCC25-DCPD50-STA25": (14.0, "the swept lower half of this blend loses more pressure in "
-                                 "the push than the card's FE tablet does (sweep +25 %, "
-                                 "kappa 1.07-1.14)")}
+    "MCC25-DCPD50-STA25": (14.0, "3.7 standard errors of its fill-to-fill scatter: the "
+                                 "heterogeneous fill's sweep reads some 5 % above the "
+                                 "card's FE tablet's and these 10 fills 2 standard errors "
+                                 "more (sweep +25 %, kappa 1.07-1.14)")}
 
 
 def _library_params():

@@ -183,7 +183,7 @@ def test_no_friction_signal_warns_once_and_leaves_the_cap_alone(frictionless):
 # data set's wall_friction), docs/notes/ejection.md, "The sensor sweep". Any above 10 % is
 # a strict xfail, so that a better estimator shows up here.
 HIGH: dict[str, tuple[float, str]] = {
-    "MCC25-DCPD50-STA25": (14.0, "3.7 standard errors of its fill-to-fill scatter: the "
+    "MCC25-DCPD50-STA25": (14.0, "3.2 standard errors of its fill-to-fill scatter: the "
                                  "heterogeneous fill's sweep reads some 5 % above the "
                                  "card's FE tablet's and these 10 fills 2 standard errors "
                                  "more (sweep +25 %, kappa 1.07-1.14)")}
@@ -227,7 +227,7 @@ def test_the_friction_standard_error_is_the_jackknife_of_the_fills():
     sums) is mu f_mean, and its jackknife is exactly the standard error of a mean,
     ``mu sd(f) / sqrt(n)``. On the library's cards it is carried, scaled to the refined
     value, as ``wall_friction_ejection_se`` (0.9-6.0 % of the estimate; the miss of
-    HIGH is +14.0 % at 3.8 %)."""
+    HIGH is +14.0 % at 3.8 %, 3.2 standard errors)."""
     import xarray as xr
 
     one = library_dataset("MCC100").isel(replicate=[0])

@@ -142,6 +142,17 @@ def sweep_friction(ds: xr.Dataset, per_tablet: bool = False) -> np.ndarray:
     or per tablet from the replicates' sums (``sum int F ds / sum pi D int sigma_s h
     ds`` over the replicates whose swept pressure is compressive); NaN where the data
     have no sweep."""
+    num, den, ok = _sweep_terms(ds)
+    if per_tablet:
+        return _replicate_ratio(num, den, ok, zero_ok=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mu = num / den
+    return np.where(np.isfinite(mu) & (den > 0), mu, np.nan)
+
+
+def _sweep_terms(ds: xr.Dataset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(int F ds, pi D int sigma_s h ds, usable)`` per compaction on (tablet,
+    replicate) (:func:`sweep_integrals`); NaN where the data have no sweep."""
     nt, nr = ds.sizes["tablet"], ds.sizes["replicate"]
     num, den = np.full((nt, nr), np.nan), np.full((nt, nr), np.nan)
     if has_sensor_sweep(ds):
@@ -161,12 +172,7 @@ def sweep_friction(ds: xr.Dataset, per_tablet: bool = False) -> np.ndarray:
                 num[i, j], den[i, j] = sweep_integrals(
                     tr[i, j], F[i, j], sr[i, j], h_res[i, j], D,
                     sweep_end(h_res[i, j], h0, zs, double))
-    if per_tablet:
-        ok = np.isfinite(num) & np.isfinite(den) & (den > 0)
-        return _replicate_ratio(num, den, ok, zero_ok=True)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mu = num / den
-    return np.where(np.isfinite(mu) & (den > 0), mu, np.nan)
+    return num, den, np.isfinite(num) & np.isfinite(den) & (den > 0)
 
 
 def _replicate_ratio(num: np.ndarray, den: np.ndarray, ok: np.ndarray,
@@ -224,11 +230,17 @@ def friction_standard_error(ds: xr.Dataset) -> float:
     grains of half one wall column, so it scatters 13-15 % from fill to fill (the
     library's MCC25-DCPD50-STA25; a pure powder's 3-4 %). NaN with fewer than 3
     replicates that give an estimate."""
-    nr = ds.sizes["replicate"]
+    if has_sensor_sweep(ds):
+        (num, den, ok), zero_ok = _sweep_terms(ds), True
+    elif has_ejection(ds):
+        (num, den, ok), zero_ok = _residual_terms(ds), False
+    else:
+        return math.nan
+    nr = num.shape[1]
     loo = []
     for j in range(nr):
-        keep = [k for k in range(nr) if k != j]
-        v = simple_friction(ds.isel(replicate=keep), per_tablet=True)
+        keep = np.arange(nr) != j
+        v = _replicate_ratio(num[:, keep], den[:, keep], ok[:, keep], zero_ok)
         if np.isfinite(v).any():
             loo.append(float(np.nanmean(v)))
     if len(loo) < 3:
@@ -250,18 +262,22 @@ def residual_friction(ds: xr.Dataset, per_tablet: bool = False) -> np.ndarray:
     nt, nr = ds.sizes["tablet"], ds.sizes["replicate"]
     if not has_ejection(ds):
         return np.full(nt if per_tablet else (nt, nr), np.nan)
-    s_res, h_res = residual_state(ds)
-    F = ds["F_ejection_max"].values.astype(float)
-    D = float(ds.attrs["die_diameter"])
-    wall = s_res * math.pi * D * h_res
+    F, wall, ok = _residual_terms(ds)
     if per_tablet:
-        # a sensor left in tension (a grain of a blend) reads no wall pressure: Coulomb
-        # needs compression, and in a sum it would cancel the others' readings
-        ok = np.isfinite(F) & np.isfinite(wall) & (wall > 0)
         return _replicate_ratio(F, wall, ok, zero_ok=False)
     with np.errstate(invalid="ignore", divide="ignore"):
         mu = F / wall
-    return np.where(np.isfinite(mu) & (s_res > 0), mu, np.nan)
+    return np.where(np.isfinite(mu) & (wall > 0), mu, np.nan)
+
+
+def _residual_terms(ds: xr.Dataset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(F_ej, sigma_r,res pi D h, usable)`` per compaction on (tablet, replicate): a
+    sensor left in tension (a grain of a blend) reads no wall pressure; Coulomb needs
+    compression, and in a sum it would cancel the others' readings."""
+    s_res, h_res = residual_state(ds)
+    F = ds["F_ejection_max"].values.astype(float)
+    wall = s_res * math.pi * float(ds.attrs["die_diameter"]) * h_res
+    return F, wall, np.isfinite(F) & np.isfinite(wall) & (wall > 0)
 
 
 def _tablet_mean(v: np.ndarray) -> np.ndarray:

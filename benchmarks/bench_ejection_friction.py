@@ -63,7 +63,7 @@ def fresh(a) -> str:
     lines = [f"Fresh compositions (seed {SEED} from '{SEED_TEXT}'), {a.tablets} tablets x "
              f"{a.replicates} replicates, mesh {a.mesh}, double-ended, default options",
              f"{'formulation':<22}{'truth':>8}{'sweep':>16}{'default':>16}"
-             f"{'residual':>16}{'paper':>16}  basis  press s"]
+             f"{'residual':>16}{'paper':>16}  basis  press s   se(default)  error / se"]
     errs = {"sweep": [], "default": [], "residual": [], "paper": []}
     for c in fresh_compositions(a.fresh):
         name = composition_name(c)
@@ -73,9 +73,10 @@ def fresh(a) -> str:
         press_s = time.perf_counter() - t0
         card, truth, mu = estimates(ds, name)
         lines.append(_row(name, truth, mu, errs)
-                     + f"  {card.attrs['ejection_basis']:<5}  {press_s:6.0f}")
+                     + f"  {card.attrs['ejection_basis']:<5}  {press_s:6.0f}"
+                     + _se_cells(card, mu, truth))
         print(lines[-1], flush=True)
-    lines.append(_max_error(errs))
+    lines += [_max_error(errs), _within(errs)]
     return "\n".join(lines)
 
 
@@ -86,6 +87,17 @@ def _row(name, truth, mu, errs) -> str:
         errs[k].append(100 * (v / truth - 1))
         line += f"{v:>9.4f} {errs[k][-1]:>+5.1f}%"
     return line
+
+
+def _within(errs) -> str:
+    return f"{'within 10 %':<30}" + "".join(f"{int(np.sum(np.abs(v) < 10)):>13d}/{len(v)}"
+                                            for v in errs.values())
+
+
+def _se_cells(card, mu, truth) -> str:
+    """The default estimate's standard error (% of it) and its error in those units."""
+    se = float(card.attrs.get("wall_friction_ejection_se", np.nan))
+    return f"  {100 * se / mu['default']:10.1f} %  {(mu['default'] - truth) / se:+10.1f}"
 
 
 def _max_error(errs) -> str:
@@ -123,14 +135,10 @@ def library(a) -> str:
         line = _row(p.stem, truth, mu, errs)
         kappa = np.array(json.loads(card.attrs["report"]).get(
             f"kappa_{card.attrs['ejection_model']}", [np.nan]), float)
-        se = float(card.attrs.get("wall_friction_ejection_se", np.nan))
         lines.append(line + f"  {np.nanmin(kappa):.2f}-{np.nanmax(kappa):.2f}"
-                     f"  {time.perf_counter() - t0:13.0f}  {100 * se / mu['default']:10.1f} %"
-                     f"  {(mu['default'] - truth) / se:+10.1f}")
+                     f"  {time.perf_counter() - t0:13.0f}{_se_cells(card, mu, truth)}")
         print(lines[-1], flush=True)
-    lines.append(_max_error(errs))
-    lines.append(f"{'within 10 %':<30}" + "".join(
-        f"{int(np.sum(np.abs(v) < 10)):>13d}/{len(v)}" for v in errs.values()))
+    lines += [_max_error(errs), _within(errs)]
     return "\n".join(lines)
 
 

@@ -142,9 +142,14 @@ def sweep_friction(ds: xr.Dataset, per_tablet: bool = False) -> np.ndarray:
     or per tablet from the replicates' sums (``sum int F ds / sum pi D int sigma_s h
     ds`` over the replicates whose swept pressure is compressive); NaN where the data
     have no sweep."""
-    num, den, ok = _sweep_terms(ds)
+    return _estimate(*_sweep_terms(ds), per_tablet, zero_ok=True)
+
+
+def _estimate(num, den, ok, per_tablet: bool, zero_ok: bool) -> np.ndarray:
+    """``num / den`` per compaction (NaN where ``den`` is not positive), or per tablet
+    the ratio of the replicates' sums where ``ok`` (:func:`_replicate_ratio`)."""
     if per_tablet:
-        return _replicate_ratio(num, den, ok, zero_ok=True)
+        return _replicate_ratio(num, den, ok, zero_ok)
     with np.errstate(invalid="ignore", divide="ignore"):
         mu = num / den
     return np.where(np.isfinite(mu) & (den > 0), mu, np.nan)
@@ -262,12 +267,7 @@ def residual_friction(ds: xr.Dataset, per_tablet: bool = False) -> np.ndarray:
     nt, nr = ds.sizes["tablet"], ds.sizes["replicate"]
     if not has_ejection(ds):
         return np.full(nt if per_tablet else (nt, nr), np.nan)
-    F, wall, ok = _residual_terms(ds)
-    if per_tablet:
-        return _replicate_ratio(F, wall, ok, zero_ok=False)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mu = F / wall
-    return np.where(np.isfinite(mu) & (wall > 0), mu, np.nan)
+    return _estimate(*_residual_terms(ds), per_tablet, zero_ok=False)
 
 
 def _residual_terms(ds: xr.Dataset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

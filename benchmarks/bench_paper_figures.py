@@ -42,10 +42,11 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+from closed_loop_press import cached_press
 
 from screening.campaign.errorbars import planner, planner_model
 from screening.cards.card import composition_of
-from screening.data.dataset import read_dataset, write_dataset
+from screening.data.dataset import read_dataset
 from screening.errors import UserError
 from screening.mixing import BlendModel, demix, dilute, mix
 from screening.mixing.demix_fit import not_determined_text
@@ -336,25 +337,11 @@ def fresh_compositions(library_keys):
 
 def pressed_fresh(c, cache=None):
     """The data set of fresh composition ``c`` pressed with :data:`FRESH_SEED`; with a
-    ``cache`` folder, read from it if pressed before (a refusal too), else written there."""
+    ``cache`` folder, read from it if pressed before (a refusal too), else written there
+    (``closed_loop_press.cached_press``: the same press, 6 tablets x 10 replicates)."""
     if cache is None:
         return press_formulation(c, seed=FRESH_SEED)
-    cache = Path(cache)
-    cache.mkdir(parents=True, exist_ok=True)
-    path, bad = (cache / f"{composition_name(c)}{s}" for s in (".nc", ".refused.json"))
-    if path.is_file():
-        return read_dataset(path)
-    if bad.is_file():
-        raise UserError(json.loads(bad.read_text())["reason"])
-    try:
-        ds = press_formulation(c, seed=FRESH_SEED)
-    except UserError as exc:
-        bad.write_text(json.dumps({"composition": c, "reason": str(exc)}))
-        raise
-    tmp = path.with_suffix(".tmp.nc")
-    write_dataset(ds, tmp)
-    tmp.replace(path)
-    return read_dataset(path)
+    return cached_press(c, Path(cache), seed=FRESH_SEED, log=lambda _: None)
 
 
 def fresh(lib, cards, pure, rules, mesh, n, cache=None):

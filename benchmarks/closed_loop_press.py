@@ -67,9 +67,13 @@ def held_out_compositions():
         yield c
 
 
-def pressed(comp: dict, out: Path, replicates: int = REPLICATES, log=print):
-    """The cached data set of ``comp`` (pressed now if missing), or None if the virtual
-    press cannot press it (the reason cached too)."""
+def cached_press(comp: dict, out: Path, seed: int = SEED, replicates: int = REPLICATES,
+                 log=print):
+    """The data set of ``comp`` pressed by the virtual press (standard mesh,
+    :data:`TABLETS` tablets, ``replicates`` replicates, ``seed``), cached in ``out``: read
+    if pressed before, else pressed and written there (through a temporary file). A
+    composition the press cannot press raises its :class:`UserError`, now and, from the
+    cached reason, on every later call."""
     out.mkdir(parents=True, exist_ok=True)
     name = composition_name(comp)
     path = out / f"{name}.nc"
@@ -77,18 +81,29 @@ def pressed(comp: dict, out: Path, replicates: int = REPLICATES, log=print):
     if path.is_file():
         return read_dataset(path)
     if bad.is_file():
-        return None
+        raise UserError(json.loads(bad.read_text())["reason"])
     t0 = time.perf_counter()
     try:
-        ds = press_formulation(comp, tablets=TABLETS, replicates=replicates, seed=SEED,
+        ds = press_formulation(comp, tablets=TABLETS, replicates=replicates, seed=seed,
                                mesh="standard")
     except UserError as exc:
         bad.write_text(json.dumps({"composition": comp, "reason": str(exc)}))
-        log(f"  {name}: not pressed ({exc})")
-        return None
-    write_dataset(ds, path)  # float64: float32 times of a slow step repeat
+        raise
+    tmp = path.with_suffix(".tmp.nc")
+    write_dataset(ds, tmp)  # float64: float32 times of a slow step repeat
+    tmp.replace(path)
     log(f"  {name}: pressed in {time.perf_counter() - t0:.0f} s -> {path}")
     return read_dataset(path)
+
+
+def pressed(comp: dict, out: Path, replicates: int = REPLICATES, log=print):
+    """The cached data set of ``comp`` with :data:`SEED` (:func:`cached_press`), or None
+    if the virtual press cannot press it (the reason cached too)."""
+    try:
+        return cached_press(comp, out, SEED, replicates, log)
+    except UserError as exc:
+        log(f"  {composition_name(comp)}: not pressed ({exc})")
+        return None
 
 
 def held_out(out: Path, n: int, replicates: int = REPLICATES, log=print):

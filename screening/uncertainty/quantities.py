@@ -28,19 +28,8 @@ def card_quantities(card: xr.Dataset, rho_m_levels) -> dict:
     a level is not above the card's fill density."""
     levels = np.asarray(rho_m_levels, float)
     out = {q: np.full(levels.size, math.nan) for q in QUANTITIES}
-    rho0 = float(card.attrs["fill_density"])
-    table = card_table(card)
     rho, d, beta = card["rho"].values, card["d"].values, card["beta"].values
-    for i, lv in enumerate(levels):
-        if not (np.isfinite(lv) and lv > rho0 + 1e-3):
-            continue
-        try:
-            r = simulate(table, rho0, Press(friction=0.0), Scene(), model="point",
-                         to_density=float(lv), unload=True)
-        except ParameterError:
-            continue
-        if r.attrs.get("status") != "ok":
-            continue
+    for i, r in _point_runs(card, levels, unload=True):
         load = r["stage"].values == 0
         out["peak_pressure"][i] = float(r["sigma_top"].values[load].max())
         ro = float(r["rho"].values[-1])
@@ -57,6 +46,14 @@ def level_pressure(card: xr.Dataset, rho_m_levels) -> np.ndarray:
     The level variable of the model error (:mod:`~screening.uncertainty.calibration`)."""
     levels = np.asarray(rho_m_levels, float)
     out = np.full(levels.size, math.nan)
+    for i, r in _point_runs(card, levels, unload=False):
+        out[i] = float(r["sigma_top"].values.max())
+    return out
+
+
+def _point_runs(card: xr.Dataset, levels: np.ndarray, unload: bool):
+    """``(i, result)`` of the frictionless 0-D die run of ``card`` to each level that lies
+    above its fill density and whose run finishes ``ok``."""
     rho0 = float(card.attrs["fill_density"])
     table = card_table(card)
     for i, lv in enumerate(levels):
@@ -64,12 +61,11 @@ def level_pressure(card: xr.Dataset, rho_m_levels) -> np.ndarray:
             continue
         try:
             r = simulate(table, rho0, Press(friction=0.0), Scene(), model="point",
-                         to_density=float(lv), unload=False)
+                         to_density=float(lv), unload=unload)
         except ParameterError:
             continue
         if r.attrs.get("status") == "ok":
-            out[i] = float(r["sigma_top"].values.max())
-    return out
+            yield i, r
 
 
 def relative_errors(pred: dict, ref: dict) -> dict:

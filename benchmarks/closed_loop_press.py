@@ -2,12 +2,17 @@
 pressed once and cached: the held-out fresh compositions and the regular-lattice blends.
 
     python benchmarks/closed_loop_press.py [--out out/closed_loop] [--held-out 16]
-        [--replicates 5] [COMPOSITION ...]
+        [--replicates 5] [--lattice] [--second N --out-second out/second_check]
 
 Every data set is pressed by the virtual press (``press_formulation``, standard mesh, 6
 tablets, ``--replicates`` replicates, 10 as in the library)
 with the seed :data:`SEED` derived from :data:`SEED_TEXT`, a string nothing else uses.
 A composition the virtual press cannot press is skipped and listed.
+
+``--second N``: the ``N`` compositions of the calibration's second fresh check
+(:func:`second_check_compositions`), drawn and pressed with :data:`SECOND_SEED` from
+:data:`SECOND_SEED_TEXT`, which nothing else uses; none of them is one of the first
+:data:`FIRST_HELD_OUT` held-out compositions (the first check's and the closed loop's).
 """
 
 from __future__ import annotations
@@ -37,6 +42,9 @@ LATTICE = ({"MCC": 0.5, "DCPD": 0.5}, {"MCC": 0.5, "STA": 0.5}, {"DCPD": 0.5, "S
            {"MCC": 0.5, "DCPD": 0.25, "STA": 0.25}, {"MCC": 0.25, "DCPD": 0.5, "STA": 0.25},
            {"MCC": 0.25, "DCPD": 0.25, "STA": 0.5})
 CAMPAIGN_M = 10            # the campaign's lattice (the candidates of suggest): 0.1 steps
+SECOND_SEED_TEXT = "tabletscreen issue 14: the second fresh check of the calibration"
+SECOND_SEED = int(hashlib.sha256(SECOND_SEED_TEXT.encode()).hexdigest()[:8], 16)
+FIRST_HELD_OUT = 16        # the held-out compositions of SEED that other runs have used
 
 
 def key(comp: dict) -> tuple:
@@ -48,12 +56,14 @@ def on_grid(comp: dict, m: int) -> bool:
                for c in COMPONENTS)
 
 
-def held_out_compositions():
-    """Binaries and ternaries on a 0.05 grid, drawn with :data:`SEED`, none in the
-    benchmark library, none on the campaign's 0.1 lattice (so never a candidate of
-    suggest), none on the comparison's {3, 4} lattice, no component below 0.1."""
-    rng = np.random.default_rng(SEED)
-    taken = {key(c) for c in LIBRARY_FORMULATIONS} | {key(c) for c in LATTICE}
+def held_out_compositions(seed: int = SEED, exclude=()):
+    """Binaries and ternaries on a 0.05 grid, drawn with ``seed`` (:data:`SEED`), none in
+    the benchmark library, none on the campaign's 0.1 lattice (so never a candidate of
+    suggest), none on the comparison's {3, 4} lattice, none in ``exclude``, no component
+    below 0.1."""
+    rng = np.random.default_rng(seed)
+    taken = ({key(c) for c in LIBRARY_FORMULATIONS} | {key(c) for c in LATTICE}
+             | {key(c) for c in exclude})
     while True:
         k = int(rng.integers(2, 4))
         names = sorted(rng.choice(COMPONENTS, size=k, replace=False).tolist())
@@ -96,23 +106,35 @@ def cached_press(comp: dict, out: Path, seed: int = SEED, replicates: int = REPL
     return read_dataset(path)
 
 
-def pressed(comp: dict, out: Path, replicates: int = REPLICATES, log=print):
-    """The cached data set of ``comp`` with :data:`SEED` (:func:`cached_press`), or None
-    if the virtual press cannot press it (the reason cached too)."""
+def pressed(comp: dict, out: Path, replicates: int = REPLICATES, log=print, seed=SEED):
+    """The cached data set of ``comp`` with ``seed`` (:data:`SEED`; :func:`cached_press`),
+    or None if the virtual press cannot press it (the reason cached too)."""
     try:
-        return cached_press(comp, out, SEED, replicates, log)
+        return cached_press(comp, out, seed, replicates, log)
     except UserError as exc:
         log(f"  {composition_name(comp)}: not pressed ({exc})")
         return None
 
 
-def held_out(out: Path, n: int, replicates: int = REPLICATES, log=print):
-    """The first ``n`` held-out compositions the virtual press can press: [(comp, ds)]."""
+def second_check_compositions():
+    """The compositions of the second fresh check: drawn as :func:`held_out_compositions`
+    with :data:`SECOND_SEED`, leaving out the first :data:`FIRST_HELD_OUT` of
+    :data:`SEED` (pressable or not)."""
+    first = held_out_compositions()
+    return held_out_compositions(SECOND_SEED, [next(first) for _ in range(FIRST_HELD_OUT)])
+
+
+def held_out(out: Path, n: int, replicates: int = REPLICATES, log=print, second=False):
+    """The first ``n`` held-out compositions the virtual press can press: [(comp, ds)];
+    ``second``: those of the second check (:func:`second_check_compositions`, pressed
+    with :data:`SECOND_SEED`)."""
     got = []
-    for c in held_out_compositions():
+    draw, seed = ((second_check_compositions(), SECOND_SEED) if second
+                  else (held_out_compositions(), SEED))
+    for c in draw:
         if len(got) >= n:
             break
-        ds = pressed(c, out, replicates, log)
+        ds = pressed(c, out, replicates, log, seed)
         if ds is not None:
             got.append((c, ds))
     return got
@@ -124,8 +146,15 @@ def main():
     ap.add_argument("--held-out", type=int, default=16)
     ap.add_argument("--replicates", type=int, default=REPLICATES)
     ap.add_argument("--lattice", action="store_true", help="press the lattice blends too")
+    ap.add_argument("--second", type=int, default=0,
+                    help="press the N compositions of the second fresh check instead")
+    ap.add_argument("--out-second", default="out/second_check")
     a = ap.parse_args()
     out = Path(a.out)
+    if a.second:
+        print(f"second check: seed {SECOND_SEED} from '{SECOND_SEED_TEXT}'")
+        held_out(Path(a.out_second), a.second, a.replicates, second=True)
+        return
     print(f"seed {SEED} from '{SEED_TEXT}'")
     held_out(out, a.held_out, a.replicates)
     if a.lattice:

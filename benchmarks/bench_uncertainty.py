@@ -2,7 +2,7 @@
 leave-one-out records on the benchmark library and the fitted calibration.
 
     python benchmarks/bench_uncertainty.py [--library DIR] [--write] [--records FILE]
-        [--fresh N [--second]] [--out out/closed_loop]
+        [--fresh N [--check K]] [--out out/closed_loop]
 
 Every formulation of the library (self-parametrised) is the reference of the planner's
 route to it from three sub-libraries (``screening.uncertainty.loo``: the 11 others, the
@@ -20,10 +20,10 @@ the whole library and from the three pure cards, the error of the route's card a
 fresh self-parametrised card (peak pressure to each tablet's in-die density, 0-D model)
 over the predicted standard uncertainty, and the share inside 1 and 2 sigma with counts;
 beside it, as a reference only, the peak pressure's shares under the distance-only model
-error refitted on the stored records (``uncertainty_records.json``). ``--second``: the
-same check on the compositions of the second fresh check instead
-(``closed_loop_press.second_check_compositions``: another seed, none of the first
-check's or the closed loop's compositions; ``--out`` its cache).
+error refitted on the stored records (``uncertainty_records.json``). ``--check K``: the
+same check on the compositions of fresh check ``K`` (2, 3) instead
+(``closed_loop_press.check_compositions``: another seed, none of an earlier check's or
+the closed loop's compositions; ``--out`` its cache).
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from closed_loop_press import SECOND_SEED, SECOND_SEED_TEXT, SEED, SEED_TEXT, held_out
+from closed_loop_press import check_seed, check_text, held_out
 
 from screening.campaign.errorbars import library_of, planner, prediction
 from screening.data.dataset import read_dataset
@@ -139,16 +139,16 @@ def calibration_table(cal) -> str:
     return "\n".join(lines)
 
 
-def fresh(cards, table, n, out, reference=None, log=print, second=False) -> str:
+def fresh(cards, table, n, out, reference=None, log=print, check=1) -> str:
     """The calibration check on fresh compositions (module docstring); ``reference``: a
     second calibration whose shares are printed beside (nothing is fitted to them);
-    ``second``: the compositions of the second check."""
+    ``check``: the fresh check whose compositions are used (1: the held-out ones)."""
     cal = load_calibration()
     zref = {"library": [], "pure": []}
     pure = {k: c for k, c in cards.items() if k in ("MCC100", "DCPD100", "STA100")}
     rows, z = [], {"library": {q: [] for q in QUANTITIES}, "pure": {q: [] for q in QUANTITIES}}
     l1 = {"library": [], "pure": []}
-    for comp, ds in held_out(out, n, log=log, second=second):
+    for comp, ds in held_out(out, n, log=log, check=check):
         name = ds.attrs.get("name") or "-".join(f"{k}{round(100 * v)}" for k, v in comp.items())
         own = parametrise(ds, where=name)
         levels = scatter_of(own, cal.default()).rho_m
@@ -181,7 +181,7 @@ def fresh(cards, table, n, out, reference=None, log=print, second=False) -> str:
             cells = " ".join(f"{a:+6.2f}/{b:4.2f}" for a, b in zip(ep, up, strict=True))
             rows.append(f"{name:<20} {sub:<8} {route.method:<14} {route.score:5.2f}  {cells}"
                         f"  {100 * actual:6.2f} {100 * pred.expected_l1:6.2f}")
-    seed, text = (SECOND_SEED, SECOND_SEED_TEXT) if second else (SEED, SEED_TEXT)
+    seed, text = check_seed(check), check_text(check)
     lines = ["", f"Calibration on fresh compositions (seed {seed} from '{text}', "
              f"closed_loop_press.py; the shipped "
              f"calibration {cal.sha256[:12]}, not refitted): per tablet level, the error of "
@@ -225,8 +225,8 @@ def main():
     ap.add_argument("--records", default=None, help="refit from stored records")
     ap.add_argument("--fresh", type=int, default=0,
                     help="check the shipped calibration on N fresh compositions instead")
-    ap.add_argument("--second", action="store_true",
-                    help="with --fresh: the compositions of the second fresh check")
+    ap.add_argument("--check", type=int, default=1, choices=(1, 2, 3),
+                    help="with --fresh: the compositions of this fresh check")
     ap.add_argument("--out", default="out/closed_loop", help="cache of pressed data sets")
     a = ap.parse_args()
     t0 = time.perf_counter()
@@ -241,7 +241,7 @@ def main():
                       [scatter_of(c, prov.default()) for c in cards.values()],
                       forms=("distance",))
         print(fresh(cards, interaction_table(cards), a.fresh, Path(a.out), ref,
-                    second=a.second))
+                    check=a.check))
         return
     if a.records:
         recs = json.loads(Path(a.records).read_text())

@@ -2,17 +2,19 @@
 pressed once and cached: the held-out fresh compositions and the regular-lattice blends.
 
     python benchmarks/closed_loop_press.py [--out out/closed_loop] [--held-out 16]
-        [--replicates 5] [--lattice] [--second N --out-second out/second_check]
+        [--replicates 5] [--lattice] [--check K --check-n N --out-check out/check_K]
 
 Every data set is pressed by the virtual press (``press_formulation``, standard mesh, 6
 tablets, ``--replicates`` replicates, 10 as in the library)
 with the seed :data:`SEED` derived from :data:`SEED_TEXT`, a string nothing else uses.
 A composition the virtual press cannot press is skipped and listed.
 
-``--second N``: the ``N`` compositions of the calibration's second fresh check
-(:func:`second_check_compositions`), drawn and pressed with :data:`SECOND_SEED` from
-:data:`SECOND_SEED_TEXT`, which nothing else uses; none of them is one of the first
-:data:`FIRST_HELD_OUT` held-out compositions (the first check's and the closed loop's).
+``--check K --check-n N``: the ``N`` compositions of the calibration's fresh check ``K``
+(2 or 3; the first is the held-out compositions' first 10), drawn and pressed with the
+seed of :data:`CHECK_SEED_TEXTS` ``[K]``, which nothing else uses (:func:`check_seed`);
+none of them is one of the first :data:`FIRST_HELD_OUT` held-out compositions (the first
+check's and the closed loop's) or of an earlier check's first :data:`FIRST_HELD_OUT`
+(:func:`check_compositions`).
 """
 
 from __future__ import annotations
@@ -42,9 +44,9 @@ LATTICE = ({"MCC": 0.5, "DCPD": 0.5}, {"MCC": 0.5, "STA": 0.5}, {"DCPD": 0.5, "S
            {"MCC": 0.5, "DCPD": 0.25, "STA": 0.25}, {"MCC": 0.25, "DCPD": 0.5, "STA": 0.25},
            {"MCC": 0.25, "DCPD": 0.25, "STA": 0.5})
 CAMPAIGN_M = 10            # the campaign's lattice (the candidates of suggest): 0.1 steps
-SECOND_SEED_TEXT = "tabletscreen issue 14: the second fresh check of the calibration"
-SECOND_SEED = int(hashlib.sha256(SECOND_SEED_TEXT.encode()).hexdigest()[:8], 16)
-FIRST_HELD_OUT = 16        # the held-out compositions of SEED that other runs have used
+CHECK_SEED_TEXTS = {2: "tabletscreen issue 14: the second fresh check of the calibration",
+                    3: "tabletscreen issue 14: the third fresh check of the calibration"}
+FIRST_HELD_OUT = 16        # the compositions of a seed that its runs use (at most)
 
 
 def key(comp: dict) -> tuple:
@@ -116,21 +118,34 @@ def pressed(comp: dict, out: Path, replicates: int = REPLICATES, log=print, seed
         return None
 
 
-def second_check_compositions():
-    """The compositions of the second fresh check: drawn as :func:`held_out_compositions`
-    with :data:`SECOND_SEED`, leaving out the first :data:`FIRST_HELD_OUT` of
-    :data:`SEED` (pressable or not)."""
-    first = held_out_compositions()
-    return held_out_compositions(SECOND_SEED, [next(first) for _ in range(FIRST_HELD_OUT)])
+def check_seed(k: int) -> int:
+    """The seed of fresh check ``k`` (:data:`SEED` for the first)."""
+    if k == 1:
+        return SEED
+    return int(hashlib.sha256(CHECK_SEED_TEXTS[k].encode()).hexdigest()[:8], 16)
 
 
-def held_out(out: Path, n: int, replicates: int = REPLICATES, log=print, second=False):
+def check_text(k: int) -> str:
+    return SEED_TEXT if k == 1 else CHECK_SEED_TEXTS[k]
+
+
+def check_compositions(k: int):
+    """The compositions of fresh check ``k``: drawn as :func:`held_out_compositions` with
+    :func:`check_seed`, leaving out the first :data:`FIRST_HELD_OUT` of every earlier
+    check's draw (pressable or not)."""
+    taken = []
+    for j in range(1, k):
+        draw = check_compositions(j)
+        taken += [next(draw) for _ in range(FIRST_HELD_OUT)]
+    return held_out_compositions(check_seed(k), taken)
+
+
+def held_out(out: Path, n: int, replicates: int = REPLICATES, log=print, check: int = 1):
     """The first ``n`` held-out compositions the virtual press can press: [(comp, ds)];
-    ``second``: those of the second check (:func:`second_check_compositions`, pressed
-    with :data:`SECOND_SEED`)."""
+    ``check``: those of fresh check ``check`` (:func:`check_compositions`, pressed with
+    its seed; 1: the held-out compositions)."""
     got = []
-    draw, seed = ((second_check_compositions(), SECOND_SEED) if second
-                  else (held_out_compositions(), SEED))
+    draw, seed = check_compositions(check), check_seed(check)
     for c in draw:
         if len(got) >= n:
             break
@@ -146,14 +161,16 @@ def main():
     ap.add_argument("--held-out", type=int, default=16)
     ap.add_argument("--replicates", type=int, default=REPLICATES)
     ap.add_argument("--lattice", action="store_true", help="press the lattice blends too")
-    ap.add_argument("--second", type=int, default=0,
-                    help="press the N compositions of the second fresh check instead")
-    ap.add_argument("--out-second", default="out/second_check")
+    ap.add_argument("--check", type=int, default=0, choices=(0, 2, 3),
+                    help="press the compositions of this fresh check instead")
+    ap.add_argument("--check-n", type=int, default=16)
+    ap.add_argument("--out-check", default=None, help="default: out/check_K")
     a = ap.parse_args()
     out = Path(a.out)
-    if a.second:
-        print(f"second check: seed {SECOND_SEED} from '{SECOND_SEED_TEXT}'")
-        held_out(Path(a.out_second), a.second, a.replicates, second=True)
+    if a.check:
+        print(f"fresh check {a.check}: seed {check_seed(a.check)} from '{check_text(a.check)}'")
+        held_out(Path(a.out_check or f"out/check_{a.check}"), a.check_n, a.replicates,
+                 check=a.check)
         return
     print(f"seed {SEED} from '{SEED_TEXT}'")
     held_out(out, a.held_out, a.replicates)

@@ -1,7 +1,7 @@
 """Wall friction from the ejection force on data the library does not hold (issue 15).
 
     python benchmarks/bench_ejection_friction.py [--fresh 3] [--tablets 4] [--replicates 3]
-        [--mesh standard] [--only fresh,frictionless,library]
+        [--mesh standard] [--only fresh,frictionless,library,windows,truth]
 
 * ``fresh``: compositions drawn with a seed from a fixed string that nothing else uses
   (:data:`SEED_TEXT`), pressed here on the double-ended virtual press with their ejection
@@ -11,6 +11,13 @@
   same data without the sensor (the residual-state basis) and the paper's estimate
   (Eq 7-8).
 * ``library``: the same estimates on the bundled benchmark library (10 replicates).
+* ``windows``: where on the library the sweep's error sits: per formulation the sweep
+  over the first 30, 50, 70, 90 (the default) and 100 % of its travel, unrefined and
+  refined by the default card's FEM ratio over the same travel (one FEM run a data set).
+* ``truth``: the pure formulations' refinement with their default card, with the
+  virtual press's ground-truth card, and with the default card given the truth's p_b
+  between its tablets: per tablet the FEM ratio ``kappa`` and the model's residual sensor
+  stress and peak ejection force against the data's (one FEM run each).
 * ``frictionless``: MCC pressed on the double-ended virtual press without friction and
   without ejection forces (no friction signal): the default card (estimator ``none``)
   against the card of ``wall_friction=0`` and the paper's estimate, each against the
@@ -142,6 +149,76 @@ def library(a) -> str:
     return "\n".join(lines)
 
 
+WINDOWS = (0.3, 0.5, 0.7, 0.9, 1.0)
+
+
+def windows(a) -> str:
+    """The sweep over shares of its travel (module docstring, ``windows``)."""
+    from screening.data.dataset import read_dataset
+    from screening.parametrise.ejection import model_ejection, sweep_friction
+    from screening.virtual_press.library import benchmark_library_dir
+
+    lines = ["Sweep over a share of its travel (the default 0.9): error of the unrefined "
+             "sweep / of the sweep refined by the default card's FEM ratio over the same "
+             "travel, against the truth, mean over the tablets (%)",
+             f"{'formulation':<22}" + "".join(f"{'w ' + format(w, 'g'):>15}" for w in WINDOWS)]
+    for p in sorted(benchmark_library_dir().glob("*.nc")):
+        ds = read_dataset(p)
+        card = parametrise(ds, where=p.stem)
+        truth, mu = float(ds.attrs["wall_friction"]), float(card.attrs["wall_friction"])
+        rho_A = np.array(json.loads(card.attrs["report"])["rho_m_A"], float)
+        run = model_ejection(card, ds, rho_A, mu, "fem", basis_="sweep",
+                             sweep_fractions=WINDOWS)
+        cells = []
+        for w in WINDOWS:
+            data = sweep_friction(ds, per_tablet=True, fraction=w)
+            kappa = run[f"mu_sweep_{w:g}"] / mu
+            cells.append(f"{100 * (np.nanmean(data) / truth - 1):+7.1f}/"
+                         f"{100 * (np.nanmean(data / kappa) / truth - 1):+6.1f}")
+        lines.append(f"{p.stem:<22}" + "".join(f"{c:>15}" for c in cells))
+        print(lines[-1], flush=True)
+    return "\n".join(lines)
+
+
+def truth(a) -> str:
+    """The pure formulations' refinement by three cards (module docstring, ``truth``)."""
+    from screening.data.dataset import read_dataset
+    from screening.parametrise.ejection import model_ejection, residual_state
+    from screening.virtual_press.library import benchmark_library_dir, ground_truth_card
+
+    lines = ["The refinement's FEM of the pure formulations: per tablet the ratio kappa of "
+             "the model's sweep estimate to its friction, the model's residual sensor stress "
+             "(MPa) and peak ejection force (N), each run at the data set's friction; the data's "
+             "readings above",
+             f"{'formulation':<12}{'card':<26}{'kappa':<38}{'sigma_r,res MPa':<44}"
+             "peak ejection force N"]
+    for comp in ("MCC", "DCPD", "STA"):
+        ds = read_dataset(benchmark_library_dir() / f"{comp}100.nc")
+        card = parametrise(ds, where=f"{comp}100")
+        rep = json.loads(card.attrs["report"])
+        rho_A = np.array(rep["rho_m_A"], float)
+        gt = ground_truth_card(comp)
+        between = card.copy(deep=True)
+        r = card["rho"].values
+        inside = (r >= rep["rho"][0]) & (r <= rep["rho"][-1])
+        between["pb"] = ("rho", np.maximum.accumulate(np.where(
+            inside, np.interp(r, gt["rho"].values, gt["pb"].values), card["pb"].values)))
+        sr, _ = residual_state(ds)
+        data = (np.nanmean(sr, axis=1) / 1e6, np.nanmean(ds["F_ejection_max"].values, axis=1))
+        lines.append(f"{comp + '100':<12}{'data':<26}{'':<38}"
+                     f"{' '.join(f'{x:6.2f}' for x in data[0]):<44}"
+                     + " ".join(f"{x:5.0f}" for x in data[1]))
+        for label, c in (("default card", card), ("ground truth", gt),
+                         ("default, truth p_b inside", between)):
+            m = model_ejection(c, ds, rho_A, float(ds.attrs["wall_friction"]), "fem",
+                               basis_="sweep")
+            lines.append(f"{'':<12}{label:<26}{' '.join(f'{x:5.3f}' for x in m['kappa']):<38}"
+                         f"{' '.join(f'{x / 1e6:6.2f}' for x in m['sigma_r_res']):<44}"
+                         + " ".join(f"{x:5.0f}" for x in m["F"]))
+            print(lines[-1], flush=True)
+    return "\n".join(lines)
+
+
 def card_errors(card, truth_table) -> dict:
     rho = np.array(json.loads(card.attrs["tablet_rho"]))
     truth = truth_table.at(rho)
@@ -205,6 +282,10 @@ def main():
     if "library" in only:
         out.append(library(a))
         print(out[-1], flush=True)
+    for name, part in (("windows", windows), ("truth", truth)):
+        if name in only:
+            out.append(part(a))
+            print(out[-1], flush=True)
 
 
 if __name__ == "__main__":

@@ -126,23 +126,25 @@ def sweep_integrals(travel, force, sensor, height, die_diameter: float,
 
 
 def sweep_end(height: float, fill_height: float, sensor_height: float,
-              double_ended: bool) -> float:
-    """The travel (m) over which the sweep holds: :data:`SWEEP_END` of the smaller of the
+              double_ended: bool, fraction: float = SWEEP_END) -> float:
+    """The travel (m) over which the sweep holds: ``fraction`` (:data:`SWEEP_END`) of the
+    smaller of the
     travel that uncovers the sensor (the lower face passes it: ``h / 2`` double-ended,
     where the sensor faces mid-height; ``sensor_height`` single-ended, the lower punch
     at 0) and the travel at which the top reaches the die top (a die filled level with
     its top: ``(h0 - h) / 2`` double-ended, ``h0 - h`` single-ended)."""
     cover = 0.5 * height if double_ended else sensor_height
     exit_ = 0.5 * (fill_height - height) if double_ended else fill_height - height
-    return SWEEP_END * max(min(cover, exit_), 0.0)
+    return fraction * max(min(cover, exit_), 0.0)
 
 
-def sweep_friction(ds: xr.Dataset, per_tablet: bool = False) -> np.ndarray:
+def sweep_friction(ds: xr.Dataset, per_tablet: bool = False,
+                   fraction: float = SWEEP_END) -> np.ndarray:
     """The sensor-sweep estimate (module notes) per compaction on (tablet, replicate),
     or per tablet from the replicates' sums (``sum int F ds / sum pi D int sigma_s h
     ds`` over the replicates whose swept pressure is compressive); NaN where the data
-    have no sweep."""
-    return _estimate(*_sweep_terms(ds), per_tablet, zero_ok=True)
+    have no sweep. ``fraction``: the share of the sweep's travel used (:func:`sweep_end`)."""
+    return _estimate(*_sweep_terms(ds, fraction), per_tablet, zero_ok=True)
 
 
 def _estimate(num, den, ok, per_tablet: bool, zero_ok: bool) -> np.ndarray:
@@ -155,7 +157,8 @@ def _estimate(num, den, ok, per_tablet: bool, zero_ok: bool) -> np.ndarray:
     return np.where(np.isfinite(mu) & (den > 0), mu, np.nan)
 
 
-def _sweep_terms(ds: xr.Dataset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _sweep_terms(ds: xr.Dataset,
+                 fraction: float = SWEEP_END) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(int F ds, pi D int sigma_s h ds, usable)`` per compaction on (tablet,
     replicate) (:func:`sweep_integrals`); NaN where the data have no sweep."""
     nt, nr = ds.sizes["tablet"], ds.sizes["replicate"]
@@ -176,7 +179,7 @@ def _sweep_terms(ds: xr.Dataset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
                 h0 = float(ds.attrs.get("fill_height", np.nanmax(gap[i, j])))
                 num[i, j], den[i, j] = sweep_integrals(
                     tr[i, j], F[i, j], sr[i, j], h_res[i, j], D,
-                    sweep_end(h_res[i, j], h0, zs, double))
+                    sweep_end(h_res[i, j], h0, zs, double, fraction))
     return num, den, np.isfinite(num) & np.isfinite(den) & (den > 0)
 
 
@@ -299,11 +302,12 @@ def _press(ds: xr.Dataset, card: xr.Dataset, mass: float, mu: float) -> Press:
                  friction=float(mu))
 
 
-def _ejection_of(r: xr.Dataset, press: Press) -> tuple[float, float, float, float]:
+def _ejection_of(r: xr.Dataset, press: Press,
+                 fraction: float = SWEEP_END) -> tuple[float, float, float, float]:
     """Peak ejection force (N), residual sensor stress (Pa) and height (m) after
     unloading of one simulation, and its sensor-sweep estimate of the friction
     (:func:`sweep_integrals`: the FEM's ``sigma_r_swept``, the column's sensor, sampled
-    finely); NaN when it was not ejected."""
+    finely; over ``fraction`` of the sweep's travel); NaN when it was not ejected."""
     stage = r["stage"].values
     ej = stage == STAGE_EJECT
     if not ej.any():
@@ -314,7 +318,8 @@ def _ejection_of(r: xr.Dataset, press: Press) -> tuple[float, float, float, floa
     zs = float(r.attrs.get("sensor_height", press.sensor_height or 0.5 * press.fill_height))
     num, den = sweep_integrals(r["eject_travel"].values[ej], r["eject_force"].values[ej],
                                sensor.values[ej], h, press.die_diameter,
-                               sweep_end(h, press.fill_height, zs, press.double_ended))
+                               sweep_end(h, press.fill_height, zs, press.double_ended,
+                                         fraction))
     with np.errstate(invalid="ignore", divide="ignore"):
         mu_sweep = num / den if den > 0 else math.nan
     return (float(np.nanmax(r["eject_force"].values[ej])), float(r["sigma_r"].values[last]),
@@ -322,8 +327,8 @@ def _ejection_of(r: xr.Dataset, press: Press) -> tuple[float, float, float, floa
 
 
 def model_ejection(card: xr.Dataset, ds: xr.Dataset, rho_m_A: np.ndarray, mu: float,
-                   model: str = "column", tablets=None,
-                   basis_: str = "residual") -> dict[str, np.ndarray]:
+                   model: str = "column", tablets=None, basis_: str = "residual",
+                   sweep_fractions=()) -> dict[str, np.ndarray]:
     """The compaction and ejection of ``card`` with wall friction ``mu`` for each tablet
     of ``ds``, to its mean peak in-die density ``rho_m_A``, on the data set's press: the
     column per tablet (fill height holding the tablet's mean mass at the card's fill
@@ -332,7 +337,9 @@ def model_ejection(card: xr.Dataset, ds: xr.Dataset, rho_m_A: np.ndarray, mu: fl
     ``sigma_r_res`` (Pa), the height ``h_res`` (m) after unloading, the model's sweep
     estimate ``mu_sweep`` and the amplification ``kappa``: ``F / (mu sigma_r_res pi D
     h_res)`` on the ``residual`` basis, ``mu_sweep / mu`` on the ``sweep`` basis (NaN
-    where the model stopped early)."""
+    where the model stopped early). ``sweep_fractions``: also the model's sweep estimate
+    over each of these shares of the sweep's travel (``mu_sweep_<fraction>``, the same
+    runs; :func:`sweep_end`)."""
     table = card_table(card)
     rho0 = float(card.attrs["fill_density"])
     mass = _tablet_mean(ds["mass"].values.astype(float))
@@ -340,23 +347,28 @@ def model_ejection(card: xr.Dataset, ds: xr.Dataset, rho_m_A: np.ndarray, mu: fl
     idx = [i for i in (range(nt) if tablets is None else tablets)
            if np.isfinite(rho_m_A[i]) and np.isfinite(mass[i]) and rho0 < rho_m_A[i] < 1]
     keys = ("F", "sigma_r_res", "h_res", "mu_sweep")
-    out = {k: np.full(nt, np.nan) for k in keys}
+    out = {k: np.full(nt, np.nan) for k in keys + tuple(f"mu_sweep_{f:g}" for f in sweep_fractions)}
+
+    def record(i, r, press):
+        for k, v in zip(keys, _ejection_of(r, press), strict=True):
+            out[k][i] = v
+        for f in sweep_fractions:
+            out[f"mu_sweep_{f:g}"][i] = _ejection_of(r, press, f)[3]
+
     if model == "fem" and idx:
         press = _press(ds, card, float(np.nanmean(mass[idx])), mu)
         runs = simulate(table, rho0, press, Scene(outputs="ejection"),
                         to_density=[float(rho_m_A[i]) for i in idx], model="fem",
                         mesh="standard", eject=True)
         for i, r in zip(idx, runs, strict=True):
-            for k, v in zip(keys, _ejection_of(r, press), strict=True):
-                out[k][i] = v
+            record(i, r, press)
     else:
         for i in idx:
             press = _press(ds, card, float(mass[i]), mu)
             r = simulate(table, rho0, press, Scene(outputs="wall"),
                          to_density=float(rho_m_A[i]), model="column", eject=True,
                          eject_increments=SWEEP_INCREMENTS)
-            for k, v in zip(keys, _ejection_of(r, press), strict=True):
-                out[k][i] = v
+            record(i, r, press)
     D = float(ds.attrs["die_diameter"])
     with np.errstate(invalid="ignore", divide="ignore"):
         if basis_ == "sweep":

@@ -100,7 +100,9 @@ def build_library(out_dir, *, seed: int = 0, replicates: int = 10, tablets: int 
 
 # bundled ground-truth cards: component -> file stem (bundled:NAME); not the API
 BUNDLED = {"DCPD": "dcpd", "STA": "sta", "LAC": "lactose", "MGST": "mgst"}
-NAMES = {"DCPD": "dibasic calcium phosphate dihydrate (virtual press ground truth)",
+NAMES = {"MCC": "microcrystalline cellulose PH-102 (the published card, as the virtual press "
+                "takes it)",
+         "DCPD": "dibasic calcium phosphate dihydrate (virtual press ground truth)",
          "STA": "pregelatinised starch (virtual press ground truth)",
          "LAC": "spray-dried lactose monohydrate (virtual press ground truth)",
          "API": "poorly compactable elastic drug, paracetamol-like (virtual press ground "
@@ -109,15 +111,18 @@ NAMES = {"DCPD": "dibasic calcium phosphate dihydrate (virtual press ground trut
 
 
 def ground_truth_card(component: str) -> xr.Dataset:
-    """The virtual press's ground-truth card of a built ``component`` (DCPD, STA, LAC,
-    API or MGST), with its sigma-grid functions
-    (:mod:`screening.virtual_press.ground_truth` says how it is built). The API's card is
-    for comparisons only (a demixed card against its truth): it is not bundled."""
+    """The virtual press's ground-truth card of a ``component`` (MCC: the published card
+    as the press takes it; DCPD, STA, LAC, API or MGST: built), with its sigma-grid
+    functions (:mod:`screening.virtual_press.ground_truth` says how it is built). The
+    API's card is for comparisons only (a demixed card against its truth): it is not
+    bundled."""
     table, rho_t, rho0, mu = ground_truth(component)
+    source = ("screening.cards.mcc_ph102: the published MCC PH-102 card" if component == "MCC"
+              else "screening.virtual_press.ground_truth: literature magnitudes, tuned with "
+              "the 0-D model")
     card = make_card(table, true_density=rho_t, fill_density=rho0, wall_friction=mu,
-                     composition={component: 1.0}, route="measured",
-                     sources=["screening.virtual_press.ground_truth: literature magnitudes, "
-                              "tuned with the 0-D model"], name=NAMES[component])
+                     composition={component: 1.0}, route="measured", sources=[source],
+                     name=NAMES[component])
     return add_sigma_functions(card)
 
 

@@ -13,10 +13,13 @@ from screening.cards.mcc_ph102 import MCC_TRUE_DENSITY, mcc_ph102_table
 from screening.errors import UserError
 from screening.parametrise import FrictionNotIdentified, parametrise, parametrise_report
 from screening.parametrise.ejection import (
+    SWEEP_END,
     friction_standard_error,
+    model_ejection,
     residual_state,
     simple_friction,
     sweep_end,
+    sweep_friction,
     sweep_integrals,
 )
 from tests.screening.library_cards import library_card, library_dataset
@@ -128,6 +131,31 @@ def test_the_sweep_integrals_of_a_steady_slide():
     assert sweep_end(4e-3, 10e-3, 5e-3, True) == pytest.approx(0.9 * 2e-3)
     assert sweep_end(4e-3, 10e-3, 1.5e-3, False) == pytest.approx(0.9 * 1.5e-3)
     assert sweep_end(8e-3, 10e-3, 5e-3, True) == pytest.approx(0.9 * 1e-3)
+    assert sweep_end(4e-3, 10e-3, 5e-3, True, fraction=1.0) == pytest.approx(2e-3)
+
+
+def test_the_sweep_of_a_homogeneous_tablet_over_a_share_of_its_travel():
+    """On FE data of one homogeneous powder (mu 0.2) the sweep estimate hardly depends on
+    how much of the lower half it sweeps (within 3 % between half and all of it, against
+    the default 90 %; on the library's blends holding starch it falls by 3-20 points
+    between the same shares, docs/notes/ejection.md); the model's sweep over a share
+    comes from the same runs as its default one."""
+    table = with_alpha(mcc_ph102_table())
+    ds, _ = dataset(table, 0.30, [0.65, 0.75, 0.85], true_density=MCC_TRUE_DENSITY,
+                    model="fem", friction=0.2, mesh=(6, 6), eject=True, sweep=True)
+    default = sweep_friction(ds, per_tablet=True)
+    np.testing.assert_array_equal(sweep_friction(ds, per_tablet=True, fraction=SWEEP_END),
+                                  default)
+    for w in (0.5, 1.0):
+        share = sweep_friction(ds, per_tablet=True, fraction=w)
+        print(w, share / default)
+        assert np.all(np.abs(share / default - 1) < 0.03)
+    card = parametrise(ds)
+    rho_A = np.array(json.loads(card.attrs["report"])["rho_m_A"], float)
+    run = model_ejection(card, ds, rho_A, 0.2, "column", basis_="sweep",
+                         sweep_fractions=(0.5, SWEEP_END))
+    np.testing.assert_array_equal(run[f"mu_sweep_{SWEEP_END:g}"], run["mu_sweep"])
+    assert np.all(np.isfinite(run["mu_sweep_0.5"]))
 
 
 def test_the_sensor_sweep_recovers_a_known_friction():

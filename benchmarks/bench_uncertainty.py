@@ -2,7 +2,8 @@
 leave-one-out records on the benchmark library and the fitted calibration.
 
     python benchmarks/bench_uncertainty.py [--library DIR] [--write] [--records FILE]
-        [--fresh N [--check K]] [--out out/closed_loop]
+        [--fresh N [--check K] [--calibration FILE]] [--out out/closed_loop]
+        [--calibrate-on K [--n 16] [--calibration FILE]]
 
 Every formulation of the library (self-parametrised) is the reference of the planner's
 route to it from three sub-libraries (``screening.uncertainty.loo``: the 11 others, the
@@ -23,7 +24,17 @@ beside it, as a reference only, the peak pressure's shares under the distance-on
 error refitted on the stored records (``uncertainty_records.json``). ``--check K``: the
 same check on the compositions of fresh check ``K`` (2, 3) instead
 (``closed_loop_press.check_compositions``: another seed, none of an earlier check's or
-the closed loop's compositions; ``--out`` its cache).
+the closed loop's compositions; ``--out`` its cache). ``--calibration FILE``: check that
+calibration instead of the shipped one.
+
+``--calibrate-on K``: the calibration refitted with the convex routes' model error taken
+from fresh check ``K``'s compositions instead of the library's own formulations (each
+composition's route from the whole library and from the three pure cards, a record of
+``screening.uncertainty.loo.route_record`` against its self-parametrised card), the
+extrapolating routes' from the library's leave-one-out records as shipped
+(``uncertainty_records.json``: only the library has demixing routes), the forms chosen by
+the same cross-validation; written to ``--calibration FILE`` (the shipped one only by
+copying it there by hand).
 """
 
 from __future__ import annotations
@@ -42,8 +53,8 @@ from screening.errors import UserError
 from screening.mixing.interaction import interaction_table
 from screening.parametrise import parametrise
 from screening.uncertainty import QUANTITIES, load_calibration, scatter_of
-from screening.uncertainty.calibration import GROUPS
-from screening.uncertainty.loo import column_l1, fit, point_of, records
+from screening.uncertainty.calibration import GROUPS, from_dict
+from screening.uncertainty.loo import column_l1, fit, point_of, records, route_record
 from screening.uncertainty.quantities import card_quantities, relative_errors
 from screening.virtual_press.library import benchmark_library_dir
 from solver.errors import ParameterError
@@ -139,11 +150,12 @@ def calibration_table(cal) -> str:
     return "\n".join(lines)
 
 
-def fresh(cards, table, n, out, reference=None, log=print, check=1) -> str:
+def fresh(cards, table, n, out, reference=None, log=print, check=1, cal=None) -> str:
     """The calibration check on fresh compositions (module docstring); ``reference``: a
     second calibration whose shares are printed beside (nothing is fitted to them);
-    ``check``: the fresh check whose compositions are used (1: the held-out ones)."""
-    cal = load_calibration()
+    ``check``: the fresh check whose compositions are used (1: the held-out ones);
+    ``cal``: the calibration checked (default: the shipped one)."""
+    cal = cal or load_calibration()
     zref = {"library": [], "pure": []}
     pure = {k: c for k, c in cards.items() if k in ("MCC100", "DCPD100", "STA100")}
     rows, z = [], {"library": {q: [] for q in QUANTITIES}, "pure": {q: [] for q in QUANTITIES}}
@@ -218,6 +230,26 @@ def fresh(cards, table, n, out, reference=None, log=print, check=1) -> str:
     return "\n".join(lines)
 
 
+def check_records(cards, table, n, out, check, prov, log=print) -> list[dict]:
+    """The records of fresh check ``check``'s first ``n`` compositions (``--calibrate-on``):
+    each one's route from the whole library and from the three pure cards."""
+    pure = {k: c for k, c in cards.items() if k in ("MCC100", "DCPD100", "STA100")}
+    recs = []
+    for comp, ds in held_out(out, n, log=log, check=check):
+        name = ds.attrs.get("name") or "-".join(f"{k}{round(100 * v)}" for k, v in comp.items())
+        own = parametrise(ds, where=name)
+        self_l1 = column_l1(own, ds)
+        for sub, known in (("library", cards), ("pure", pure)):
+            route, make = planner(point_of(own, COMPONENTS), known, COMPONENTS, "tto-fit", table)
+            if route is None or route.method == "measured":
+                continue
+            rec = route_record(route, make, own, ds, known, COMPONENTS, prov)
+            rec.update(target=name, subset=sub, l1_self=self_l1)
+            recs.append(rec)
+            log(row(rec))
+    return recs
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--library", default=str(benchmark_library_dir()))
@@ -228,6 +260,11 @@ def main():
     ap.add_argument("--check", type=int, default=1, choices=(1, 2, 3),
                     help="with --fresh: the compositions of this fresh check")
     ap.add_argument("--out", default="out/closed_loop", help="cache of pressed data sets")
+    ap.add_argument("--calibration", default=None,
+                    help="with --fresh: the calibration checked; with --calibrate-on: where "
+                         "it is written")
+    ap.add_argument("--calibrate-on", type=int, default=0, choices=(0, 2, 3, 4))
+    ap.add_argument("--n", type=int, default=16, help="with --calibrate-on: compositions")
     a = ap.parse_args()
     t0 = time.perf_counter()
     data = {p.stem: read_dataset(p) for p in sorted(Path(a.library).glob("*.nc"))}
@@ -240,8 +277,35 @@ def main():
             ref = fit(json.loads(stored.read_text()),
                       [scatter_of(c, prov.default()) for c in cards.values()],
                       forms=("distance",))
+        chosen = (from_dict(json.loads(Path(a.calibration).read_text()), "file")
+                  if a.calibration else None)
         print(fresh(cards, interaction_table(cards), a.fresh, Path(a.out), ref,
-                    check=a.check))
+                    check=a.check, cal=chosen))
+        return
+    if a.calibrate_on:
+        stored = json.loads((ROOT / "benchmarks" / "results"
+                             / "uncertainty_records.json").read_text())
+        fresh_recs = check_records(cards, interaction_table(cards), a.n, Path(a.out),
+                                   a.calibrate_on, prov)
+        recs = fresh_recs + [r for r in stored if r.get("status") == "ok"
+                             and GROUPS[r["method"]] == "extrapolating"]
+        cal = fit(recs, [scatter_of(c, prov.default()) for c in cards.values()],
+                  meta={"made_by": f"python benchmarks/bench_uncertainty.py --calibrate-on "
+                                   f"{a.calibrate_on} --n {a.n}",
+                        "convex_records": f"fresh check {a.calibrate_on} "
+                                          f"(seed {check_seed(a.calibrate_on)}), {a.n} "
+                                          "compositions from the library and the pure cards",
+                        "extrapolating_records": "the library's leave-one-out",
+                        "records": len(recs),
+                        "levels": "the in-die densities of each target's tablets; 0-D model"})
+        print(calibration_table(cal))
+        print(coverage(recs, cal))
+        if a.calibration:
+            Path(a.calibration).write_text(json.dumps(cal.to_dict(), indent=1, sort_keys=True)
+                                           + "\n")
+            Path(a.calibration).with_suffix(".records.json").write_text(
+                json.dumps(fresh_recs, indent=0) + "\n")
+            print(f"-> {a.calibration}")
         return
     if a.records:
         recs = json.loads(Path(a.records).read_text())

@@ -10,7 +10,7 @@ with the seed :data:`SEED` derived from :data:`SEED_TEXT`, a string nothing else
 A composition the virtual press cannot press is skipped and listed.
 
 ``--check K --check-n N``: the ``N`` compositions of the calibration's fresh check ``K``
-(2 or 3; the first is the held-out compositions' first 10), drawn and pressed with the
+(2-4; the first is the held-out compositions' first 10), drawn and pressed with the
 seed of :data:`CHECK_SEED_TEXTS` ``[K]``, which nothing else uses (:func:`check_seed`);
 none of them is one of the first :data:`FIRST_HELD_OUT` held-out compositions (the first
 check's and the closed loop's) or of an earlier check's first :data:`FIRST_HELD_OUT`
@@ -45,7 +45,8 @@ LATTICE = ({"MCC": 0.5, "DCPD": 0.5}, {"MCC": 0.5, "STA": 0.5}, {"DCPD": 0.5, "S
            {"MCC": 0.25, "DCPD": 0.25, "STA": 0.5})
 CAMPAIGN_M = 10            # the campaign's lattice (the candidates of suggest): 0.1 steps
 CHECK_SEED_TEXTS = {2: "tabletscreen issue 14: the second fresh check of the calibration",
-                    3: "tabletscreen issue 14: the third fresh check of the calibration"}
+                    3: "tabletscreen issue 14: the third fresh check of the calibration",
+                    4: "tabletscreen issue 14: the fourth fresh check of the calibration"}
 FIRST_HELD_OUT = 16        # the compositions of a seed that its runs use (at most)
 
 
@@ -161,7 +162,7 @@ def main():
     ap.add_argument("--held-out", type=int, default=16)
     ap.add_argument("--replicates", type=int, default=REPLICATES)
     ap.add_argument("--lattice", action="store_true", help="press the lattice blends too")
-    ap.add_argument("--check", type=int, default=0, choices=(0, 2, 3),
+    ap.add_argument("--check", type=int, default=0, choices=(0, 2, 3, 4),
                     help="press the compositions of this fresh check instead")
     ap.add_argument("--check-n", type=int, default=16)
     ap.add_argument("--out-check", default=None, help="default: out/check_K")

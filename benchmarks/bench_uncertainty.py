@@ -40,6 +40,7 @@ copying it there by hand).
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import time
 from pathlib import Path
@@ -155,6 +156,7 @@ def fresh(cards, table, n, out, reference=None, log=print, check=1, cal=None) ->
     second calibration whose shares are printed beside (nothing is fitted to them);
     ``check``: the fresh check whose compositions are used (1: the held-out ones);
     ``cal``: the calibration checked (default: the shipped one)."""
+    own_cal = cal is not None
     cal = cal or load_calibration()
     zref = {"library": [], "pure": []}
     pure = {k: c for k, c in cards.items() if k in ("MCC100", "DCPD100", "STA100")}
@@ -195,8 +197,8 @@ def fresh(cards, table, n, out, reference=None, log=print, check=1, cal=None) ->
                         f"  {100 * actual:6.2f} {100 * pred.expected_l1:6.2f}")
     seed, text = check_seed(check), check_text(check)
     lines = ["", f"Calibration on fresh compositions (seed {seed} from '{text}', "
-             f"closed_loop_press.py; the shipped "
-             f"calibration {cal.sha256[:12]}, not refitted): per tablet level, the error of "
+             f"closed_loop_press.py; {'the calibration' if own_cal else 'the shipped calibration'} "
+             f"{cal.sha256[:12]}, not refitted): per tablet level, the error of "
              "the route's peak pressure against the fresh self-parametrised card / the "
              "predicted standard uncertainty (%); column L1 of the route's card and the "
              "expected L1 (%)",
@@ -277,8 +279,11 @@ def main():
             ref = fit(json.loads(stored.read_text()),
                       [scatter_of(c, prov.default()) for c in cards.values()],
                       forms=("distance",))
-        chosen = (from_dict(json.loads(Path(a.calibration).read_text()), "file")
-                  if a.calibration else None)
+        chosen = None
+        if a.calibration:
+            raw = Path(a.calibration).read_bytes()
+            chosen = from_dict(json.loads(raw), hashlib.sha256(raw).hexdigest())
+            print(f"calibration {a.calibration} ({chosen.sha256[:12]})")
         print(fresh(cards, interaction_table(cards), a.fresh, Path(a.out), ref,
                     check=a.check, cal=chosen))
         return

@@ -128,11 +128,10 @@ def sweep_integrals(travel, force, sensor, height, die_diameter: float,
 def sweep_end(height: float, fill_height: float, sensor_height: float,
               double_ended: bool, fraction: float = SWEEP_END) -> float:
     """The travel (m) over which the sweep holds: ``fraction`` (:data:`SWEEP_END`) of the
-    smaller of the
-    travel that uncovers the sensor (the lower face passes it: ``h / 2`` double-ended,
-    where the sensor faces mid-height; ``sensor_height`` single-ended, the lower punch
-    at 0) and the travel at which the top reaches the die top (a die filled level with
-    its top: ``(h0 - h) / 2`` double-ended, ``h0 - h`` single-ended)."""
+    smaller of the travel that uncovers the sensor (the lower face passes it: ``h / 2``
+    double-ended, where the sensor faces mid-height; ``sensor_height`` single-ended, the
+    lower punch at 0) and the travel at which the top reaches the die top (a die filled
+    level with its top: ``(h0 - h) / 2`` double-ended, ``h0 - h`` single-ended)."""
     cover = 0.5 * height if double_ended else sensor_height
     exit_ = 0.5 * (fill_height - height) if double_ended else fill_height - height
     return fraction * max(min(cover, exit_), 0.0)
@@ -347,7 +346,8 @@ def model_ejection(card: xr.Dataset, ds: xr.Dataset, rho_m_A: np.ndarray, mu: fl
     idx = [i for i in (range(nt) if tablets is None else tablets)
            if np.isfinite(rho_m_A[i]) and np.isfinite(mass[i]) and rho0 < rho_m_A[i] < 1]
     keys = ("F", "sigma_r_res", "h_res", "mu_sweep")
-    out = {k: np.full(nt, np.nan) for k in keys + tuple(f"mu_sweep_{f:g}" for f in sweep_fractions)}
+    shares = tuple(f"mu_sweep_{f:g}" for f in sweep_fractions)
+    out = {k: np.full(nt, np.nan) for k in keys + shares}
 
     def record(i, r, press):
         for k, v in zip(keys, _ejection_of(r, press), strict=True):

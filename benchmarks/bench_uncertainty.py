@@ -259,7 +259,7 @@ def main():
     ap.add_argument("--records", default=None, help="refit from stored records")
     ap.add_argument("--fresh", type=int, default=0,
                     help="check the shipped calibration on N fresh compositions instead")
-    ap.add_argument("--check", type=int, default=1, choices=(1, 2, 3),
+    ap.add_argument("--check", type=int, default=1, choices=(1, 2, 3, 4),
                     help="with --fresh: the compositions of this fresh check")
     ap.add_argument("--out", default="out/closed_loop", help="cache of pressed data sets")
     ap.add_argument("--calibration", default=None,

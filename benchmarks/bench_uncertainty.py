@@ -22,7 +22,7 @@ fresh self-parametrised card (peak pressure to each tablet's in-die density, 0-D
 over the predicted standard uncertainty, and the share inside 1 and 2 sigma with counts;
 beside it, as a reference only, the peak pressure's shares under the distance-only model
 error refitted on the stored records (``uncertainty_records.json``). ``--check K``: the
-same check on the compositions of fresh check ``K`` (2, 3) instead
+same check on the compositions of fresh check ``K`` (2-4) instead
 (``closed_loop_press.check_compositions``: another seed, none of an earlier check's or
 the closed loop's compositions; ``--out`` its cache). ``--calibration FILE``: check that
 calibration instead of the shipped one.
@@ -151,6 +151,20 @@ def calibration_table(cal) -> str:
     return "\n".join(lines)
 
 
+def check_routes(cards, table, n, out, check, log=print):
+    """Per composition of fresh check ``check`` (its first ``n`` pressable ones, cached in
+    ``out``) and per route set (``library``: the whole library, ``pure``: its three pure
+    cards): ``(name, ds, own, sub, known, route, make)``, ``own`` the composition's
+    self-parametrised card, ``route, make`` the planner's (``route`` None: no route)."""
+    pure = {k: c for k, c in cards.items() if k in ("MCC100", "DCPD100", "STA100")}
+    for comp, ds in held_out(out, n, log=log, check=check):
+        name = ds.attrs.get("name") or "-".join(f"{k}{round(100 * v)}" for k, v in comp.items())
+        own = parametrise(ds, where=name)
+        for sub, known in (("library", cards), ("pure", pure)):
+            route, make = planner(point_of(own, COMPONENTS), known, COMPONENTS, "tto-fit", table)
+            yield name, ds, own, sub, known, route, make
+
+
 def fresh(cards, table, n, out, reference=None, log=print, check=1, cal=None) -> str:
     """The calibration check on fresh compositions (module docstring); ``reference``: a
     second calibration whose shares are printed beside (nothing is fitted to them);
@@ -159,42 +173,37 @@ def fresh(cards, table, n, out, reference=None, log=print, check=1, cal=None) ->
     own_cal = cal is not None
     cal = cal or load_calibration()
     zref = {"library": [], "pure": []}
-    pure = {k: c for k, c in cards.items() if k in ("MCC100", "DCPD100", "STA100")}
     rows, z = [], {"library": {q: [] for q in QUANTITIES}, "pure": {q: [] for q in QUANTITIES}}
     l1 = {"library": [], "pure": []}
-    for comp, ds in held_out(out, n, log=log, check=check):
-        name = ds.attrs.get("name") or "-".join(f"{k}{round(100 * v)}" for k, v in comp.items())
-        own = parametrise(ds, where=name)
+    for name, ds, own, sub, known, route, make in check_routes(cards, table, n, out, check, log):
         levels = scatter_of(own, cal.default()).rho_m
         ref = card_quantities(own, levels)
         point = point_of(own, COMPONENTS)
-        for sub, known in (("library", cards), ("pure", pure)):
-            route, make = planner(point, known, COMPONENTS, "tto-fit", table)
-            if route is None:
-                rows.append(f"{name:<20} {sub:<8} no route")
-                continue
-            lib = library_of(known, {k: point_of(c, COMPONENTS) for k, c in known.items()},
-                             levels, "to_density", cal)
-            pred = prediction(route, point, lib, cal)
-            try:
-                card = make()
-            except (UserError, ParameterError) as exc:     # a refused route: listed
-                rows.append(f"{name:<20} {sub:<8} {route.method:<14} refused: {exc}"[:160])
-                continue
-            e = relative_errors(card_quantities(card, levels), ref)
-            if reference is not None:
-                pr = prediction(route, point, lib, reference).u["peak_pressure"]
-                zref[sub] += [abs(a) / b for a, b in zip(e["peak_pressure"], pr, strict=True)
-                              if np.isfinite(a) and np.isfinite(b) and b > 0]
-            for q in QUANTITIES:
-                z[sub][q] += [abs(a) / b for a, b in zip(e[q], pred.u[q], strict=True)
-                              if np.isfinite(a) and np.isfinite(b) and b > 0]
-            actual = column_l1(card, ds)
-            l1[sub].append((actual, pred.expected_l1))
-            ep, up = 100 * e["peak_pressure"], 100 * pred.u["peak_pressure"]
-            cells = " ".join(f"{a:+6.2f}/{b:4.2f}" for a, b in zip(ep, up, strict=True))
-            rows.append(f"{name:<20} {sub:<8} {route.method:<14} {route.score:5.2f}  {cells}"
-                        f"  {100 * actual:6.2f} {100 * pred.expected_l1:6.2f}")
+        if route is None:
+            rows.append(f"{name:<20} {sub:<8} no route")
+            continue
+        lib = library_of(known, {k: point_of(c, COMPONENTS) for k, c in known.items()},
+                         levels, "to_density", cal)
+        pred = prediction(route, point, lib, cal)
+        try:
+            card = make()
+        except (UserError, ParameterError) as exc:     # a refused route: listed
+            rows.append(f"{name:<20} {sub:<8} {route.method:<14} refused: {exc}"[:160])
+            continue
+        e = relative_errors(card_quantities(card, levels), ref)
+        if reference is not None:
+            pr = prediction(route, point, lib, reference).u["peak_pressure"]
+            zref[sub] += [abs(a) / b for a, b in zip(e["peak_pressure"], pr, strict=True)
+                          if np.isfinite(a) and np.isfinite(b) and b > 0]
+        for q in QUANTITIES:
+            z[sub][q] += [abs(a) / b for a, b in zip(e[q], pred.u[q], strict=True)
+                          if np.isfinite(a) and np.isfinite(b) and b > 0]
+        actual = column_l1(card, ds)
+        l1[sub].append((actual, pred.expected_l1))
+        ep, up = 100 * e["peak_pressure"], 100 * pred.u["peak_pressure"]
+        cells = " ".join(f"{a:+6.2f}/{b:4.2f}" for a, b in zip(ep, up, strict=True))
+        rows.append(f"{name:<20} {sub:<8} {route.method:<14} {route.score:5.2f}  {cells}"
+                    f"  {100 * actual:6.2f} {100 * pred.expected_l1:6.2f}")
     seed, text = check_seed(check), check_text(check)
     lines = ["", f"Calibration on fresh compositions (seed {seed} from '{text}', "
              f"closed_loop_press.py; {'the calibration' if own_cal else 'the shipped calibration'} "
@@ -234,21 +243,18 @@ def fresh(cards, table, n, out, reference=None, log=print, check=1, cal=None) ->
 
 def check_records(cards, table, n, out, check, prov, log=print) -> list[dict]:
     """The records of fresh check ``check``'s first ``n`` compositions (``--calibrate-on``):
-    each one's route from the whole library and from the three pure cards."""
-    pure = {k: c for k, c in cards.items() if k in ("MCC100", "DCPD100", "STA100")}
-    recs = []
-    for comp, ds in held_out(out, n, log=log, check=check):
-        name = ds.attrs.get("name") or "-".join(f"{k}{round(100 * v)}" for k, v in comp.items())
-        own = parametrise(ds, where=name)
-        self_l1 = column_l1(own, ds)
-        for sub, known in (("library", cards), ("pure", pure)):
-            route, make = planner(point_of(own, COMPONENTS), known, COMPONENTS, "tto-fit", table)
-            if route is None or route.method == "measured":
-                continue
-            rec = route_record(route, make, own, ds, known, COMPONENTS, prov)
-            rec.update(target=name, subset=sub, l1_self=self_l1)
-            recs.append(rec)
-            log(row(rec))
+    each one's route from the whole library and from the three pure cards
+    (:func:`check_routes`)."""
+    recs, self_l1 = [], {}
+    for name, ds, own, sub, known, route, make in check_routes(cards, table, n, out, check, log):
+        if route is None or route.method == "measured":
+            continue
+        if name not in self_l1:
+            self_l1[name] = column_l1(own, ds)
+        rec = route_record(route, make, own, ds, known, COMPONENTS, prov)
+        rec.update(target=name, subset=sub, l1_self=self_l1[name])
+        recs.append(rec)
+        log(row(rec))
     return recs
 
 

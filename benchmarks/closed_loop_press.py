@@ -119,15 +119,14 @@ def pressed(comp: dict, out: Path, replicates: int = REPLICATES, log=print, seed
         return None
 
 
-def check_seed(k: int) -> int:
-    """The seed of fresh check ``k`` (:data:`SEED` for the first)."""
-    if k == 1:
-        return SEED
-    return int(hashlib.sha256(CHECK_SEED_TEXTS[k].encode()).hexdigest()[:8], 16)
-
-
 def check_text(k: int) -> str:
+    """The string fresh check ``k``'s seed comes from (:data:`SEED_TEXT` for the first)."""
     return SEED_TEXT if k == 1 else CHECK_SEED_TEXTS[k]
+
+
+def check_seed(k: int) -> int:
+    """The seed of fresh check ``k``, derived from :func:`check_text` as :data:`SEED` is."""
+    return int(hashlib.sha256(check_text(k).encode()).hexdigest()[:8], 16)
 
 
 def check_compositions(k: int):

@@ -624,7 +624,7 @@ def _check_ejection(ds: xr.Dataset, where: str) -> None:
                 raise UserError(f"{here}: variable 'eject_travel' reaches "
                                 f"{np.abs(tr[t, r, :n]).max()!r} m, beyond "
                                 f"{LENGTH_RANGE[1]:g} m; lengths must be in metres")
-            if n and -f[t, r, :n].min() > max(2 * f[t, r, :n].max(), EJECT_FORCE_FLOOR):
+            if n and tensile_ejection(f[t, r, :n]):
                 raise UserError(f"{here}: variable 'eject_force' reaches "
                                 f"{f[t, r, :n].min()!r} N and at most {f[t, r, :n].max()!r} N: "
                                 "the ejection force must be compression positive (if the "
@@ -633,6 +633,15 @@ def _check_ejection(ds: xr.Dataset, where: str) -> None:
                 raise UserError(f"{here}: variable 'eject_force' reaches "
                                 f"{np.abs(f[t, r, :n]).max()!r} N, beyond {FORCE_MAX:g} N; "
                                 "forces must be in N")
+
+
+def tensile_ejection(force) -> bool:
+    """Whether an ejection curve (``force``: N, its recorded samples) reads tension, as a
+    curve written with the wrong sign does: its lowest value is below minus the larger of
+    twice its highest and :data:`EJECT_FORCE_FLOOR` (5 N). The data-set check refuses such
+    a curve; noise about 0 (a tablet sliding out freely) passes."""
+    f = np.asarray(force, float)
+    return bool(f.size) and bool(-f.min() > max(2 * f.max(), EJECT_FORCE_FLOOR))
 
 
 def _check_ejection_sensor(ds: xr.Dataset, where: str) -> None:

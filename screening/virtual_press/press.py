@@ -83,8 +83,12 @@ changes the compaction curves nor the out-of-die tablet (still from the unloaded
 below): a data set pressed with ``eject=False`` has the same values bit for bit, less the
 ejection. An ejection the FEM stops early (a brittle tablet failing in shear as it leaves
 the die) keeps its curve and peak when it got past the start of the exit (where the
-peak lies); otherwise its peak is NaN; each ejection's FE status is in the provenance
-(``eject_status``).
+peak lies); otherwise its peak and curve are NaN; each ejection's FE status is in the
+provenance (``eject_status``). Nor is an ejection measured whose FE lower punch force is
+tensile beyond the load cell's noise (:data:`EJECT_TENSION`, 1 N: a punch cannot pull),
+or whose noisy curve the data-set check would take for one of the wrong sign
+(:func:`screening.data.dataset.tensile_ejection`): its peak and curve are NaN and its
+``eject_status`` says ``not measured: `` and why (:func:`_ejection_record`).
 
 A tablet whose diametral strength (the ground truth at its out-of-die density) is below
 :data:`INTACT_STRENGTH` (0.1 MPa: a 3.5 mm tablet of this die would break under about
@@ -125,6 +129,7 @@ from screening.data.dataset import (
     LONG_NAMES,
     TABLET_VARS,
     UNITS,
+    tensile_ejection,
 )
 from screening.errors import UserError
 from screening.io.netcdf import stamp
@@ -157,6 +162,7 @@ LOCAL_SCATTER = 0.02
 FRICTION_SCATTER = 0.03
 HARDNESS_SCATTER = 0.01
 FORCE_NOISE = 1.0  # N, each punch
+EJECT_TENSION = FORCE_NOISE  # N: an FE ejection force below -EJECT_TENSION is no reading
 GAP_NOISE = 1e-6  # m
 RADIAL_NOISE = 0.02 * MPA  # Pa
 MASS_NOISE = 1e-7  # kg
@@ -320,7 +326,9 @@ def _split_ejection(r: xr.Dataset) -> tuple[xr.Dataset, xr.Dataset | None]:
         return r, None
     comp = r.isel(step=np.flatnonzero(~ej))
     comp = comp.sel(field_stage=[s for s in comp["field_stage"].values if s != "eject"])
-    comp.attrs["status"] = "ok"  # the ejection runs only after an unloading that was ok
+    # a new dict: isel shares the attributes with r, so setting one would set the
+    # ejection's status too (which then always read "ok")
+    comp.attrs = {**r.attrs, "status": "ok"}  # the ejection runs only after an ok unloading
     return comp, r.isel(step=np.flatnonzero(ej))
 
 
@@ -331,6 +339,37 @@ def _ejection_peak(ej: xr.Dataset, gap: float, h0: float, double_ended: bool) ->
         return True
     to_exit = (h0 - gap) / 2 if double_ended else h0 - gap
     return bool(np.nanmax(ej["eject_travel"].values) >= to_exit)
+
+
+def _ejection_record(ej: xr.Dataset, gap: float, h0: float, double_ended: bool,
+                     noise: float, rng_eject, rng_sensor):
+    """One compaction's ejection ``ej`` (its FE steps) as the press records it:
+    ``(status, curve, peak)``, ``curve`` the noisy ``(eject_travel (m), eject_force (N),
+    eject_sigma_r (Pa))`` and ``peak`` the load cell's (N, not below 0), or ``None`` and
+    NaN when it is no measurement; ``status`` the FE status, or why it is not measured.
+    Not measured: an ejection stopped before the exit began (:func:`_ejection_peak`), one
+    whose FE lower punch force is tensile beyond the load cell's noise
+    (:data:`EJECT_TENSION`: a punch cannot pull), and one whose noisy curve the data-set
+    check would take for a sign error (:func:`screening.data.dataset.tensile_ejection`).
+    The noise is drawn from ``rng_eject``, ``rng_sensor`` (``noise``: 1 or 0) in every case,
+    so that no other compaction's changes."""
+    m = ej.sizes["step"]
+    fe = ej["eject_force"].values
+    f = fe + noise * FORCE_NOISE * rng_eject.standard_normal(m)
+    tr = ej["eject_travel"].values + noise * GAP_NOISE * rng_eject.standard_normal(m)
+    sr = ej["sigma_r_swept"].values + noise * RADIAL_NOISE * rng_sensor.standard_normal(m)
+    status = ej.attrs["status"]
+    if not _ejection_peak(ej, gap, h0, double_ended):
+        return status, None, math.nan
+    if float(fe.min()) < -EJECT_TENSION:
+        return (f"not measured: the lower punch would pull ({float(fe.min()):.1f} N at "
+                f"{1e3 * float(ej['eject_travel'].values[int(fe.argmin())]):.3f} mm of travel, "
+                f"beyond the {EJECT_TENSION:g} N of its load cell's noise); FE: {status}",
+                None, math.nan)
+    if tensile_ejection(f):
+        return (f"not measured: the recorded curve reads tension ({float(f.min()):.1f} N, "
+                f"at most {float(f.max()):.1f} N); FE: {status}", None, math.nan)
+    return status, (tr, f, sr), max(float(f.max()), 0.0)  # a load cell's peak
 
 
 def _compaction_ok(r: xr.Dataset) -> bool:
@@ -508,15 +547,11 @@ def _press_replicates(bl: Blend, targets, nrep: int, rng, *, mesh, assignment, h
             status[i, j] = "ok" if _compaction_ok(r) else r.attrs["status"]
             r, ej = _split_ejection(r)
             if ej is not None:
-                eject_status[i, j] = ej.attrs["status"]
-                m = ej.sizes["step"]
-                f = ej["eject_force"].values + noise * FORCE_NOISE * rng_eject.standard_normal(m)
-                tr = ej["eject_travel"].values + noise * GAP_NOISE * rng_eject.standard_normal(m)
-                sr = (ej["sigma_r_swept"].values
-                      + noise * RADIAL_NOISE * rng_sensor.standard_normal(m))
-                if _ejection_peak(ej, float(r["height"].values[-1]), h0, double_ended):
-                    eject_curves[i, j] = (tr, f, sr)
-                    eject_peak[i, j] = max(float(f.max()), 0.0)  # a load cell's peak
+                eject_status[i, j], curve, eject_peak[i, j] = _ejection_record(
+                    ej, float(r["height"].values[-1]), h0, double_ended, noise, rng_eject,
+                    rng_sensor)
+                if curve is not None:
+                    eject_curves[i, j] = curve
             n = r.sizes["step"]
             gap = r["height"].values + noise * GAP_NOISE * rng.standard_normal(n)
             c = {"time": r["time"].values, "height": gap,

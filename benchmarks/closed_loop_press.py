@@ -29,6 +29,7 @@ import numpy as np
 
 from screening.data.dataset import read_dataset, write_dataset
 from screening.errors import UserError
+from screening.io.netcdf import write_text_atomic
 from screening.virtual_press.blend import composition_name
 from screening.virtual_press.library import LIBRARY_FORMULATIONS
 from screening.virtual_press.press import press_formulation
@@ -84,9 +85,11 @@ def cached_press(comp: dict, out: Path, seed: int = SEED, replicates: int = REPL
                  log=print):
     """The data set of ``comp`` pressed by the virtual press (standard mesh,
     :data:`TABLETS` tablets, ``replicates`` replicates, ``seed``), cached in ``out``: read
-    if pressed before, else pressed and written there (through a temporary file). A
-    composition the press cannot press raises its :class:`UserError`, now and, from the
-    cached reason, on every later call."""
+    if pressed before, else pressed and written there (``write_dataset``: through a
+    temporary file of its own beside it, renamed over it, so that two processes pressing
+    the same composition into ``out`` do not meet). A composition refused by the press or
+    by the data-set check when it is written raises its :class:`UserError`, now and, from
+    the reason cached in ``NAME.refused.json``, on every later call."""
     out.mkdir(parents=True, exist_ok=True)
     name = composition_name(comp)
     path = out / f"{name}.nc"
@@ -99,12 +102,10 @@ def cached_press(comp: dict, out: Path, seed: int = SEED, replicates: int = REPL
     try:
         ds = press_formulation(comp, tablets=TABLETS, replicates=replicates, seed=seed,
                                mesh="standard")
+        write_dataset(ds, path)  # float64: float32 times of a slow step repeat
     except UserError as exc:
-        bad.write_text(json.dumps({"composition": comp, "reason": str(exc)}))
+        write_text_atomic(json.dumps({"composition": comp, "reason": str(exc)}), bad)
         raise
-    tmp = path.with_suffix(".tmp.nc")
-    write_dataset(ds, tmp)  # float64: float32 times of a slow step repeat
-    tmp.replace(path)
     log(f"  {name}: pressed in {time.perf_counter() - t0:.0f} s -> {path}")
     return read_dataset(path)
 

@@ -1,9 +1,9 @@
 """The model-error calibration of the uncertainty of predicted cards (issue 14): the
 leave-one-out records on the benchmark library and the fitted calibration.
 
-    python benchmarks/bench_uncertainty.py [--library DIR] [--write] [--records FILE]
-        [--fresh N [--check K] [--calibration FILE]] [--out out/closed_loop]
-        [--calibrate-on K [--n 16] [--calibration FILE]]
+    python benchmarks/bench_uncertainty.py [--library DIR] [--write [--force]]
+        [--records FILE] [--fresh N [--check K] [--calibration FILE]]
+        [--out out/closed_loop] [--calibrate-on K [--n 16] [--calibration FILE] [--write]]
 
 Every formulation of the library (self-parametrised) is the reference of the planner's
 route to it from three sub-libraries (``screening.uncertainty.loo``: the 11 others, the
@@ -12,7 +12,10 @@ pure cards only, the others more than 0.3 away), with the campaign's blend model
 per route (method, distance score, rms relative error of each headline quantity, column
 L1 of the route's card and of the self card), then the fitted calibration. ``--write``
 writes it to ``screening/uncertainty/calibration.json`` (package data; every cube records
-its digest) and the records to ``benchmarks/results/uncertainty_records.json``.
+its digest) and the records to ``benchmarks/results/uncertainty_records.json``; it refuses
+(exit status 1, nothing computed) when the calibration there says it was fitted on
+pressed compositions (its ``convex_records``, written by ``--calibrate-on``: the shipped
+one is), unless ``--force`` is given (:func:`overwrite_refusal`).
 
 ``--fresh N`` checks the shipped calibration (never refitted here) on ``N`` fresh
 compositions the library does not hold, pressed by ``closed_loop_press.py`` with a seed
@@ -33,8 +36,10 @@ composition's route from the whole library and from the three pure cards, a reco
 ``screening.uncertainty.loo.route_record`` against its self-parametrised card), the
 extrapolating routes' from the library's leave-one-out records as shipped
 (``uncertainty_records.json``: only the library has demixing routes), the forms chosen by
-the same cross-validation; written to ``--calibration FILE`` (the shipped one only by
-copying it there by hand).
+the same cross-validation; written to ``--calibration FILE`` (its records beside it,
+``FILE.records.json``), and with ``--write`` to ``screening/uncertainty/calibration.json``
+(its records to ``benchmarks/results/uncertainty_records_checkK.json``): how the shipped
+calibration is made (``--calibrate-on 3 --n 16``).
 """
 
 from __future__ import annotations
@@ -61,6 +66,7 @@ from screening.virtual_press.library import benchmark_library_dir
 from solver.errors import ParameterError
 
 ROOT = Path(__file__).resolve().parent.parent
+CALIBRATION = ROOT / "screening" / "uncertainty" / "calibration.json"  # the shipped one
 COMPONENTS = ("MCC", "DCPD", "STA")
 SHORT = {"peak_pressure": "P", "rho_out": "rho_out", "tensile_strength": "TS",
          "residual_sigma_r": "sr_res"}
@@ -258,10 +264,28 @@ def check_records(cards, table, n, out, check, prov, log=print) -> list[dict]:
     return recs
 
 
+def overwrite_refusal(path: Path = CALIBRATION) -> str:
+    """Why the library-only calibration of ``--write`` must not replace the calibration
+    at ``path``: it says it was fitted on pressed compositions (``convex_records``, which
+    only ``--calibrate-on`` writes); "" when it does not, or there is none."""
+    if not path.is_file():
+        return ""
+    meta = json.loads(path.read_text())
+    if not meta.get("convex_records"):
+        return ""
+    return (f"--write: {path} was fitted on pressed compositions ({meta['convex_records']}; "
+            f"made by {meta.get('made_by', '?')!r}); the library-only fit would replace it. "
+            "Give --force to replace it anyway, or remake it with its own command "
+            "(--calibrate-on K ... --write)")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--library", default=str(benchmark_library_dir()))
-    ap.add_argument("--write", action="store_true")
+    ap.add_argument("--write", action="store_true",
+                    help="write the calibration to the package (and the records)")
+    ap.add_argument("--force", action="store_true",
+                    help="with --write: replace a calibration fitted on pressed compositions")
     ap.add_argument("--records", default=None, help="refit from stored records")
     ap.add_argument("--fresh", type=int, default=0,
                     help="check the shipped calibration on N fresh compositions instead")
@@ -274,6 +298,10 @@ def main():
     ap.add_argument("--calibrate-on", type=int, default=0, choices=(0, 2, 3, 4))
     ap.add_argument("--n", type=int, default=16, help="with --calibrate-on: compositions")
     a = ap.parse_args()
+    if a.write and not (a.fresh or a.calibrate_on or a.force):
+        why = overwrite_refusal(CALIBRATION)
+        if why:
+            raise SystemExit(why)
     t0 = time.perf_counter()
     data = {p.stem: read_dataset(p) for p in sorted(Path(a.library).glob("*.nc"))}
     cards = {n: parametrise(ds, where=n) for n, ds in data.items()}
@@ -317,6 +345,12 @@ def main():
             Path(a.calibration).with_suffix(".records.json").write_text(
                 json.dumps(fresh_recs, indent=0) + "\n")
             print(f"-> {a.calibration}")
+        if a.write:
+            CALIBRATION.write_text(json.dumps(cal.to_dict(), indent=1, sort_keys=True) + "\n")
+            res = ROOT / "benchmarks" / "results"
+            (res / f"uncertainty_records_check{a.calibrate_on}.json").write_text(
+                json.dumps(fresh_recs, indent=0) + "\n")
+            print(f"-> {CALIBRATION}")
         return
     if a.records:
         recs = json.loads(Path(a.records).read_text())
@@ -344,7 +378,7 @@ def main():
     print(f"\n{len(recs)} records, {sum(r['status'] == 'ok' for r in recs)} ran; "
           f"{time.perf_counter() - t0:.0f} s")
     if a.write:
-        out = ROOT / "screening" / "uncertainty" / "calibration.json"
+        out = CALIBRATION
         out.write_text(json.dumps(cal.to_dict(), indent=1, sort_keys=True) + "\n")
         res = ROOT / "benchmarks" / "results"
         res.mkdir(exist_ok=True)

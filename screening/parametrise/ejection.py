@@ -107,22 +107,45 @@ def sweep_integrals(travel, force, sensor, height, die_diameter: float,
     """``(int F ds, pi D int sigma_s h ds)`` (N m, N m) of one ejection curve over the
     sweep: from the first sample at which the force reaches :data:`SLIDING_FRACTION` of
     its peak before ``s_end`` (m of travel: the sensor uncovered or the exit reached) to
-    ``s_end`` (trapezoids over the travel; NaN-padding dropped). ``height``: the tablet's
-    height (m), a number or per sample. NaN, NaN when fewer than 3 samples lie in it."""
+    ``s_end`` exactly (NaN-padding dropped). ``height``: the tablet's height (m), a number
+    or per sample. NaN, NaN when fewer than 2 samples lie before ``s_end``.
+
+    The rule of each integrand follows what its samples are. The force is the load
+    cell's at each sample: linear between samples. The sensor's sample ``k`` is its mean
+    over the travel ``(s_(k-1), s_k]`` since the sample before (the FEM's
+    ``sigma_r_swept``: the wall pressure of the side that slid past in that increment; a
+    press sampled much faster than the travel changes reads the same): a step. Both are
+    cut at ``s_end`` inside the increment that straddles it. A trapezoid over the samples
+    before ``s_end`` would end the sweep at the last of them, wherever the increments
+    fall (0.65 of the window on the virtual press's densest MCC tablet, 0.85 on a blend
+    pushed in many small increments), and give each increment's mean half the weight of
+    its neighbour's: the data and the card's FEM (:func:`model_ejection`) would
+    integrate different parts of the wall (docs/notes/ejection.md, "The sweep's
+    quadrature")."""
     tr, f, sr = (np.asarray(v, float) for v in (travel, force, sensor))
     h = np.broadcast_to(np.asarray(height, float), tr.shape)
-    ok = np.isfinite(tr) & np.isfinite(f) & np.isfinite(sr) & np.isfinite(h) & (tr <= s_end)
+    ok = np.isfinite(tr) & np.isfinite(f) & np.isfinite(sr) & np.isfinite(h)
     tr, f, sr, h = tr[ok], f[ok], sr[ok], h[ok]
-    if tr.size < 3:
+    before = int(np.count_nonzero(tr <= s_end))
+    if before < 2:
         return math.nan, math.nan
+    f_in = f[:before]
     # a tablet that slides out freely (no force above the load cell's noise) starts at once
-    start = int(np.argmax(f >= SLIDING_FRACTION * f.max())) if f.max() > 0 else 0
-    tr, f, sr, h = tr[start:], f[start:], sr[start:], h[start:]
-    if tr.size < 3 or tr[-1] - tr[0] <= 0:
+    start = int(np.argmax(f_in >= SLIDING_FRACTION * f_in.max())) if f_in.max() > 0 else 0
+    stop = min(before + 1, tr.size)  # through the sample whose increment straddles s_end
+    tr, f, sr, h = tr[start:stop], f[start:stop], sr[start:stop], h[start:stop]
+    a, b = tr[0], min(s_end, tr[-1])
+    if tr.size < 2 or b <= a:
         return math.nan, math.nan
+    lo, hi = np.clip(tr[:-1], a, b), np.clip(tr[1:], a, b)
+    width = hi - lo
+    seg = np.diff(tr)
+    slope = np.divide(np.diff(f), seg, out=np.zeros_like(seg), where=seg > 0)
+    f_lo = f[:-1] + slope * (lo - tr[:-1])
+    f_hi = f[:-1] + slope * (hi - tr[:-1])
     # the load cell reads compression: noise about zero is no friction, not a negative one
-    return (max(float(np.trapezoid(f, tr)), 0.0),
-            float(math.pi * die_diameter * np.trapezoid(sr * h, tr)))
+    return (max(float(np.sum(0.5 * (f_lo + f_hi) * width)), 0.0),
+            float(math.pi * die_diameter * np.sum(sr[1:] * h[1:] * width)))
 
 
 def sweep_end(height: float, fill_height: float, sensor_height: float,

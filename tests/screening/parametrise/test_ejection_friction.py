@@ -8,6 +8,8 @@ import warnings
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from screening.cards.mcc_ph102 import MCC_TRUE_DENSITY, mcc_ph102_table
 from screening.errors import UserError
@@ -134,28 +136,81 @@ def test_the_sweep_integrals_of_a_steady_slide():
     assert sweep_end(4e-3, 10e-3, 5e-3, True, fraction=1.0) == pytest.approx(2e-3)
 
 
+def _swept_means(edges, p0, slope):
+    """The swept sensor's samples on the travel ``edges``: the exact mean of the wall
+    pressure ``p0 (1 + slope s)`` over each increment ``(s_(k-1), s_k]`` (the FEM's
+    ``sigma_r_swept``), the first sample the reading at rest."""
+    lo, hi = edges[:-1], edges[1:]
+    return np.r_[p0, p0 * (1 + slope * 0.5 * (lo + hi))]
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(0.02, 1.0), min_size=3, max_size=40),
+       st.floats(0.05, 0.95), st.floats(-300.0, 300.0))
+def test_the_sweep_integrals_do_not_depend_on_where_the_increments_fall(steps, cut, slope):
+    """The sweep's quadrature: a tablet sliding at a constant force past a sensor whose
+    wall pressure varies linearly over the swept side, sampled on any increments (the
+    swept sensor's mean over each) with one sample at ``s_end``: both integrals are the
+    exact ones, ``F (s_end - s_1)`` and ``pi D h int p ds``, whatever the increments."""
+    mu, p0, h, s1 = 0.2, 30e6, 3.6e-3, 1e-5
+    inc = np.asarray(steps) / np.sum(steps) * 2e-3
+    edges = np.r_[0.0, s1, s1 + np.cumsum(inc)]
+    s_end = float(edges[2 + int(cut * (edges.size - 3))])
+    slide = mu * p0 * math.pi * D_DIE * h
+    f = np.where(edges > 0, slide, 0.0)
+    num, den = sweep_integrals(edges, f, _swept_means(edges, p0, slope), h, D_DIE, s_end)
+    exact = p0 * ((s_end - s1) + 0.5 * slope * (s_end**2 - s1**2))
+    assert num == pytest.approx(slide * (s_end - s1), rel=1e-9)
+    assert den == pytest.approx(math.pi * D_DIE * h * exact, rel=1e-9)
+
+
+def test_the_sweep_ends_at_its_end_inside_a_coarse_increment():
+    """The FE push grows its increments, so ``s_end`` falls inside one: the sweep is cut
+    there (the increment's mean over the part before ``s_end``), and so reads the same
+    window on coarse and fine increments, where the trapezoid over the samples before
+    ``s_end`` ended at the last of them (here half the window) and halved a coarse
+    increment's weight. Wall pressure rising 60 % towards the lower face."""
+    p0, h, slope, s_end = 30e6, 3.6e-3, 300.0, 1.8e-3
+    fine = np.r_[0.0, np.linspace(1e-5, 2e-3, 400)]
+    coarse = np.r_[0.0, 1e-5 * 2.0 ** np.arange(8), 2.0e-3]  # ... 0.64, 1.28 mm, 2 mm
+    slide = 0.2 * p0 * math.pi * D_DIE * h
+    ratio = []
+    for tr in (fine, coarse):
+        f = np.where(tr > 0, slide, 0.0)
+        num, den = sweep_integrals(tr, f, _swept_means(tr, p0, slope), h, D_DIE, s_end)
+        ratio.append(num / den)
+    assert ratio[1] == pytest.approx(ratio[0], rel=0.05)
+    # the fine sampling's is the exact one over the window
+    exact = slide * (s_end - 1e-5) / (math.pi * D_DIE * h * p0 * (
+        (s_end - 1e-5) + 0.5 * slope * (s_end**2 - 1e-10)))
+    assert ratio[0] == pytest.approx(exact, rel=1e-3)
+
+
 def test_the_sweep_of_a_homogeneous_tablet_over_a_share_of_its_travel():
-    """On FE data of one homogeneous powder (mu 0.2) the sweep estimate hardly depends on
-    how much of the lower half it sweeps (within 3 % between half and all of it, against
-    the default 90 %; on the library's blends holding starch it falls by 3-20 points
-    between the same shares, docs/notes/ejection.md); the model's sweep over a share
-    comes from the same runs as its default one."""
+    """On FE data of one homogeneous powder (mu 0.2, the standard mesh) the sweep over a
+    share of the lower half, divided by the card's FEM ratio over the same share, gives
+    the friction within 3 % from 70 % of the sweep to all of it (the default 90 %:
+    within 1 %), though the unrefined sweep itself rises with the share (the lower part
+    of a pushed tablet carries more wall pressure; docs/notes/ejection.md, "The sweep's
+    quadrature"). Shorter sweeps, next to the mid-plane, lean on the card's 2-D field
+    there: half the sweep reads 6 % low at the densest tablet. The model's sweep over a
+    share comes from the same runs as its default one."""
     table = with_alpha(mcc_ph102_table())
     ds, _ = dataset(table, 0.30, [0.65, 0.75, 0.85], true_density=MCC_TRUE_DENSITY,
-                    model="fem", friction=0.2, mesh=(6, 6), eject=True, sweep=True)
+                    model="fem", friction=0.2, mesh="standard", eject=True, sweep=True)
     default = sweep_friction(ds, per_tablet=True)
     np.testing.assert_array_equal(sweep_friction(ds, per_tablet=True, fraction=SWEEP_END),
                                   default)
-    for w in (0.5, 1.0):
-        share = sweep_friction(ds, per_tablet=True, fraction=w)
-        print(w, share / default)
-        assert np.all(np.abs(share / default - 1) < 0.03)
+    assert np.all(sweep_friction(ds, per_tablet=True, fraction=0.5) < default)
     card = parametrise(ds)
     rho_A = np.array(json.loads(card.attrs["report"])["rho_m_A"], float)
-    run = model_ejection(card, ds, rho_A, 0.2, "column", basis_="sweep",
-                         sweep_fractions=(0.5, SWEEP_END))
+    shares = (0.7, SWEEP_END, 1.0)
+    run = model_ejection(card, ds, rho_A, 0.2, "fem", basis_="sweep", sweep_fractions=shares)
     np.testing.assert_array_equal(run[f"mu_sweep_{SWEEP_END:g}"], run["mu_sweep"])
-    assert np.all(np.isfinite(run["mu_sweep_0.5"]))
+    for w in shares:
+        refined = sweep_friction(ds, per_tablet=True, fraction=w) / (run[f"mu_sweep_{w:g}"] / 0.2)
+        print(w, refined)
+        assert np.all(np.abs(refined / 0.2 - 1) < (0.01 if w == SWEEP_END else 0.03))
 
 
 def test_the_sensor_sweep_recovers_a_known_friction():
@@ -208,13 +263,11 @@ def test_no_friction_signal_warns_once_and_leaves_the_cap_alone(frictionless):
 
 # the bundled library (double-ended virtual press, ejection forces and the sensor through
 # the ejection), default parametrisation: the refined sweep friction against the truth (the
-# data set's wall_friction), docs/notes/ejection.md, "The sensor sweep". Any above 10 % is
-# a strict xfail, so that a better estimator shows up here.
-HIGH: dict[str, tuple[float, str]] = {
-    "MCC25-DCPD50-STA25": (14.0, "3.2 standard errors of its fill-to-fill scatter: the "
-                                 "heterogeneous fill's sweep reads some 5 % above the "
-                                 "card's FE tablet's and these 10 fills 2 standard errors "
-                                 "more (sweep +25 %, kappa 1.07-1.14)")}
+# data set's wall_friction), docs/notes/ejection.md, "The sensor sweep" and "The sweep's
+# quadrature". Any above 10 % is a strict xfail with its reason, so that a better
+# estimator shows up here (none since the quadrature took MCC25-DCPD50-STA25 from +14.0 to
+# +7.8 %).
+HIGH: dict[str, tuple[float, str]] = {}
 
 
 def _library_params():
@@ -254,8 +307,8 @@ def test_the_friction_standard_error_is_the_jackknife_of_the_fills():
     for fills whose ejection forces are one fill's times f_j the estimate (a ratio of
     sums) is mu f_mean, and its jackknife is exactly the standard error of a mean,
     ``mu sd(f) / sqrt(n)``. On the library's cards it is carried, scaled to the refined
-    value, as ``wall_friction_ejection_se`` (0.9-6.0 % of the estimate; the miss of
-    HIGH is +14.0 % at 3.8 %, 3.2 standard errors)."""
+    value, as ``wall_friction_ejection_se`` (a few % of the estimate, most for the blends
+    holding starch: docs/notes/ejection.md)."""
     import xarray as xr
 
     one = library_dataset("MCC100").isel(replicate=[0])

@@ -1,7 +1,8 @@
 """Wall friction from the ejection force on data the library does not hold (issue 15).
 
     python benchmarks/bench_ejection_friction.py [--fresh 3] [--tablets 4] [--replicates 3]
-        [--mesh standard] [--only fresh,frictionless,library,windows,truth]
+        [--mesh standard] [--only fresh,frictionless,library,windows,truth] [--check 1|2]
+        [--save DIR]
 
 * ``fresh``: compositions drawn with a seed from a fixed string that nothing else uses
   (:data:`SEED_TEXT`), pressed here on the double-ended virtual press with their ejection
@@ -9,7 +10,9 @@
   options: the friction each card takes (the sensor sweep, unrefined and refined by one
   FEM run, the default) against the truth (the data set's ``wall_friction``), beside the
   same data without the sensor (the residual-state basis) and the paper's estimate
-  (Eq 7-8).
+  (Eq 7-8). ``--check 2``: the second check's compositions and presses (a seed from its
+  own string, :data:`CHECK_SEED_TEXTS`, none of the first check's 6), declared before it
+  ran; ``--save DIR`` keeps the pressed data sets.
 * ``library``: the same estimates on the bundled benchmark library (10 replicates).
 * ``windows``: where on the library the sweep's error sits: per formulation the sweep
   over the first 30, 50, 70, 90 (the default) and 100 % of its travel, unrefined and
@@ -32,6 +35,7 @@ import hashlib
 import json
 import time
 import warnings
+from pathlib import Path
 
 import numpy as np
 
@@ -43,15 +47,28 @@ from screening.virtual_press.press import press_formulation
 
 SEED_TEXT = "tabletscreen issue 15: fresh compositions for the ejection friction"
 SEED = int(hashlib.sha256(SEED_TEXT.encode()).hexdigest()[:8], 16)
+# a later check's compositions and press: a seed from its own string, declared in a commit
+# before it ran (docs/notes/ejection.md, "The sweep's quadrature")
+CHECK_SEED_TEXTS = {1: SEED_TEXT,
+                    2: SEED_TEXT + ", check 2 (after the sweep's quadrature)"}
 COMPONENTS = ("MCC", "DCPD", "STA")
 KEYS = ("E", "nu", "d", "beta", "pb", "R")
 
 
-def fresh_compositions(n):
+def check_seed(check: int = 1) -> int:
+    """The seed of fresh check ``check`` (:data:`CHECK_SEED_TEXTS`): its compositions'
+    draw and its presses."""
+    return int(hashlib.sha256(CHECK_SEED_TEXTS[check].encode()).hexdigest()[:8], 16)
+
+
+def fresh_compositions(n, check: int = 1):
     """``n`` compositions on a 0.05 grid (binaries and ternaries, no component below 0.1,
-    none of the library's)."""
-    rng = np.random.default_rng(SEED)
+    none of the library's), drawn with check ``check``'s seed; a later check's exclude the
+    first 6 of each earlier one (the 6 the earlier checks pressed)."""
+    rng = np.random.default_rng(check_seed(check))
     lib = {composition_name(c) for c in LIBRARY_FORMULATIONS}
+    for k in range(1, check):
+        lib |= {composition_name(c) for c in fresh_compositions(6, k)}
     out = []
     while len(out) < n:
         k = int(rng.integers(2, 4))
@@ -67,17 +84,24 @@ def fresh_compositions(n):
 
 
 def fresh(a) -> str:
-    lines = [f"Fresh compositions (seed {SEED} from '{SEED_TEXT}'), {a.tablets} tablets x "
+    seed = check_seed(a.check)
+    lines = [f"Fresh compositions, check {a.check} (seed {seed} from "
+             f"'{CHECK_SEED_TEXTS[a.check]}'), {a.tablets} tablets x "
              f"{a.replicates} replicates, mesh {a.mesh}, double-ended, default options",
              f"{'formulation':<22}{'truth':>8}{'sweep':>16}{'default':>16}"
              f"{'residual':>16}{'paper':>16}  basis  press s   se(default)  error / se"]
     errs = {"sweep": [], "default": [], "residual": [], "paper": []}
-    for c in fresh_compositions(a.fresh):
+    for c in fresh_compositions(a.fresh, a.check):
         name = composition_name(c)
         t0 = time.perf_counter()
-        ds = press_formulation(c, tablets=a.tablets, replicates=a.replicates, seed=SEED,
+        ds = press_formulation(c, tablets=a.tablets, replicates=a.replicates, seed=seed,
                                mesh=a.mesh)
         press_s = time.perf_counter() - t0
+        if a.save:
+            from screening.data.dataset import write_dataset
+
+            Path(a.save).mkdir(parents=True, exist_ok=True)
+            write_dataset(ds, Path(a.save) / f"{name}.nc")
         card, truth, mu = estimates(ds, name)
         lines.append(_row(name, truth, mu, errs)
                      + f"  {card.attrs['ejection_basis']:<5}  {press_s:6.0f}"
@@ -270,6 +294,10 @@ def main():
     ap.add_argument("--replicates", type=int, default=3)
     ap.add_argument("--mesh", default="standard")
     ap.add_argument("--only", default="fresh,frictionless")
+    ap.add_argument("--check", type=int, default=1, choices=sorted(CHECK_SEED_TEXTS),
+                    help="fresh: which check's seed (1, the first; 2, declared later)")
+    ap.add_argument("--save", default=None,
+                    help="fresh: write each pressed data set into this folder")
     a = ap.parse_args()
     only = set(a.only.split(","))
     out = []

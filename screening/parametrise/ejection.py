@@ -49,7 +49,7 @@ the swept one on half the wall's. The push's Poisson rise is in both ``F`` and
 ``sigma_s`` (they are read together); the refinement divides by the model's ratio of the
 same sweep estimate to its own friction (``kappa``: the lower half of a pushed tablet
 carries less wall pressure than the whole wall). The default on this basis is the FEM's
-kappa (1.02-1.25 on the library): the column's (0.98-0.99) does not have the 2-D wall
+kappa (1.02-1.21 on the library): the column's (0.98-0.99) does not have the 2-D wall
 profile (docs/notes/ejection.md, "The sensor sweep"). Sum over the replicates as above.
 The card records the basis (``ejection_basis``: ``sweep`` or ``residual``).
 
@@ -257,8 +257,9 @@ def friction_standard_error(ds: xr.Dataset) -> float:
     ``mu_(-j)`` the estimate without replicate ``j``. One fill serves all tablets (the
     replicates are the independent draws), and the estimate is a ratio of sums, whose
     jackknife is the standard error estimate. A heterogeneous blend's sweep reads the
-    grains of half one wall column, so it scatters 13-15 % from fill to fill (the
-    library's MCC25-DCPD50-STA25; a pure powder's 3-4 %). NaN with fewer than 3
+    grains of half one wall column, so it scatters by some 10 % from compaction to
+    compaction (the library's MCC25-DCPD50-STA25: 0.86-1.55 of the truth over its 60;
+    its fills' sums 6.5 %; a pure powder's compactions 4-5 %). NaN with fewer than 3
     replicates that give an estimate."""
     if has_sensor_sweep(ds):
         (num, den, ok), zero_ok = _sweep_terms(ds), True

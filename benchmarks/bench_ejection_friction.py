@@ -31,6 +31,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import hashlib
 import json
 import time
@@ -46,7 +47,6 @@ from screening.virtual_press.library import LIBRARY_FORMULATIONS
 from screening.virtual_press.press import press_formulation
 
 SEED_TEXT = "tabletscreen issue 15: fresh compositions for the ejection friction"
-SEED = int(hashlib.sha256(SEED_TEXT.encode()).hexdigest()[:8], 16)
 # a later check's compositions and press: a seed from its own string, declared in a commit
 # before it ran (docs/notes/ejection.md, "The sweep's quadrature")
 CHECK_SEED_TEXTS = {1: SEED_TEXT,
@@ -59,6 +59,20 @@ def check_seed(check: int = 1) -> int:
     """The seed of fresh check ``check`` (:data:`CHECK_SEED_TEXTS`): its compositions'
     draw and its presses."""
     return int(hashlib.sha256(CHECK_SEED_TEXTS[check].encode()).hexdigest()[:8], 16)
+
+
+SEED = check_seed(1)  # the first check's, and the frictionless press's
+
+
+@functools.cache
+def library_set(stem: str):
+    """The bundled library's data set ``stem`` and its default card, parametrised once
+    for the ``library``, ``windows`` and ``truth`` parts."""
+    from screening.data.dataset import read_dataset
+    from screening.virtual_press.library import benchmark_library_dir
+
+    ds = read_dataset(benchmark_library_dir() / f"{stem}.nc")
+    return ds, parametrise(ds, where=stem)
 
 
 def fresh_compositions(n, check: int = 1):
@@ -136,12 +150,13 @@ def _max_error(errs) -> str:
                                             for v in errs.values())
 
 
-def estimates(ds, name):
+def estimates(ds, name, card=None):
     """The default card of ``ds`` and the truth (its ``wall_friction``), with the friction
     of each estimate: the sensor sweep unrefined (``sweep``), the default (the sweep
     refined by one FEM run of the card), the same data without the sensor through the
-    ejection (``residual``: the residual-state basis, column-refined) and the paper's."""
-    card = parametrise(ds, where=name)
+    ejection (``residual``: the residual-state basis, column-refined) and the paper's.
+    ``card``: the default card of ``ds`` where it is already made."""
+    card = parametrise(ds, where=name) if card is None else card
     without = parametrise(ds.drop_vars(["eject_sigma_r"], errors="ignore"), where=name)
     mu = {"sweep": card.attrs["wall_friction_ejection_simple"],
           "default": card.attrs["wall_friction"], "residual": without.attrs["wall_friction"],
@@ -152,7 +167,6 @@ def estimates(ds, name):
 def library(a) -> str:
     """The bundled benchmark library: each formulation's default card against its
     virtual-press friction (10 replicates)."""
-    from screening.data.dataset import read_dataset
     from screening.virtual_press.library import benchmark_library_dir
 
     lines = ["The benchmark library (screening/virtual_press/benchmark), default options",
@@ -162,7 +176,8 @@ def library(a) -> str:
     errs = {"sweep": [], "default": [], "residual": [], "paper": []}
     for p in sorted(benchmark_library_dir().glob("*.nc")):
         t0 = time.perf_counter()
-        card, truth, mu = estimates(read_dataset(p), p.stem)
+        ds, card = library_set(p.stem)
+        card, truth, mu = estimates(ds, p.stem, card)
         line = _row(p.stem, truth, mu, errs)
         kappa = np.array(json.loads(card.attrs["report"]).get(
             f"kappa_{card.attrs['ejection_model']}", [np.nan]), float)
@@ -178,7 +193,6 @@ WINDOWS = (0.3, 0.5, 0.7, 0.9, 1.0)
 
 def windows(a) -> str:
     """The sweep over shares of its travel (module docstring, ``windows``)."""
-    from screening.data.dataset import read_dataset
     from screening.parametrise.ejection import model_ejection, sweep_friction
     from screening.virtual_press.library import benchmark_library_dir
 
@@ -187,8 +201,7 @@ def windows(a) -> str:
              "travel, against the truth, mean over the tablets (%)",
              f"{'formulation':<22}" + "".join(f"{'w ' + format(w, 'g'):>15}" for w in WINDOWS)]
     for p in sorted(benchmark_library_dir().glob("*.nc")):
-        ds = read_dataset(p)
-        card = parametrise(ds, where=p.stem)
+        ds, card = library_set(p.stem)
         truth, mu = float(ds.attrs["wall_friction"]), float(card.attrs["wall_friction"])
         rho_A = np.array(json.loads(card.attrs["report"])["rho_m_A"], float)
         run = model_ejection(card, ds, rho_A, mu, "fem", basis_="sweep",
@@ -206,9 +219,8 @@ def windows(a) -> str:
 
 def truth(a) -> str:
     """The pure formulations' refinement by three cards (module docstring, ``truth``)."""
-    from screening.data.dataset import read_dataset
     from screening.parametrise.ejection import model_ejection, residual_state
-    from screening.virtual_press.library import benchmark_library_dir, ground_truth_card
+    from screening.virtual_press.library import ground_truth_card
 
     lines = ["The refinement's FEM of the pure formulations: per tablet the ratio kappa of "
              "the model's sweep estimate to its friction, the model's residual sensor stress "
@@ -217,8 +229,7 @@ def truth(a) -> str:
              f"{'formulation':<12}{'card':<26}{'kappa':<38}{'sigma_r,res MPa':<44}"
              "peak ejection force N"]
     for comp in ("MCC", "DCPD", "STA"):
-        ds = read_dataset(benchmark_library_dir() / f"{comp}100.nc")
-        card = parametrise(ds, where=f"{comp}100")
+        ds, card = library_set(f"{comp}100")
         rep = json.loads(card.attrs["report"])
         rho_A = np.array(rep["rho_m_A"], float)
         gt = ground_truth_card(comp)

@@ -56,6 +56,7 @@ from closed_loop_press import check_seed, check_text, held_out
 from screening.campaign.errorbars import library_of, planner, prediction
 from screening.data.dataset import read_dataset
 from screening.errors import UserError
+from screening.io.netcdf import write_text_atomic
 from screening.mixing.interaction import interaction_table
 from screening.parametrise import parametrise
 from screening.uncertainty import QUANTITIES, load_calibration, scatter_of
@@ -67,6 +68,7 @@ from solver.errors import ParameterError
 
 ROOT = Path(__file__).resolve().parent.parent
 CALIBRATION = ROOT / "screening" / "uncertainty" / "calibration.json"  # the shipped one
+RESULTS = ROOT / "benchmarks" / "results"
 COMPONENTS = ("MCC", "DCPD", "STA")
 SHORT = {"peak_pressure": "P", "rho_out": "rho_out", "tensile_strength": "TS",
          "residual_sigma_r": "sr_res"}
@@ -279,6 +281,15 @@ def overwrite_refusal(path: Path = CALIBRATION) -> str:
             "(--calibrate-on K ... --write)")
 
 
+def write_calibration(cal, path: Path, recs: list[dict], records_path: Path) -> None:
+    """The calibration ``cal`` to ``path`` and the records it was fitted on to
+    ``records_path``, each through a temporary file renamed over it."""
+    records_path.parent.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(json.dumps(recs, indent=0) + "\n", records_path)
+    write_text_atomic(json.dumps(cal.to_dict(), indent=1, sort_keys=True) + "\n", path)
+    print(f"-> {path}")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--library", default=str(benchmark_library_dir()))
@@ -308,7 +319,7 @@ def main():
     prov = load_calibration()       # only the default scatter of cards without data
     if a.fresh:
         ref = None
-        stored = ROOT / "benchmarks" / "results" / "uncertainty_records.json"
+        stored = RESULTS / "uncertainty_records.json"
         if stored.is_file():        # the distance-only form on the shipped records
             ref = fit(json.loads(stored.read_text()),
                       [scatter_of(c, prov.default()) for c in cards.values()],
@@ -322,8 +333,7 @@ def main():
                     check=a.check, cal=chosen))
         return
     if a.calibrate_on:
-        stored = json.loads((ROOT / "benchmarks" / "results"
-                             / "uncertainty_records.json").read_text())
+        stored = json.loads((RESULTS / "uncertainty_records.json").read_text())
         fresh_recs = check_records(cards, interaction_table(cards), a.n, Path(a.out),
                                    a.calibrate_on, prov)
         recs = fresh_recs + [r for r in stored if r.get("status") == "ok"
@@ -340,17 +350,11 @@ def main():
         print(calibration_table(cal))
         print(coverage(recs, cal))
         if a.calibration:
-            Path(a.calibration).write_text(json.dumps(cal.to_dict(), indent=1, sort_keys=True)
-                                           + "\n")
-            Path(a.calibration).with_suffix(".records.json").write_text(
-                json.dumps(fresh_recs, indent=0) + "\n")
-            print(f"-> {a.calibration}")
+            write_calibration(cal, Path(a.calibration), fresh_recs,
+                              Path(a.calibration).with_suffix(".records.json"))
         if a.write:
-            CALIBRATION.write_text(json.dumps(cal.to_dict(), indent=1, sort_keys=True) + "\n")
-            res = ROOT / "benchmarks" / "results"
-            (res / f"uncertainty_records_check{a.calibrate_on}.json").write_text(
-                json.dumps(fresh_recs, indent=0) + "\n")
-            print(f"-> {CALIBRATION}")
+            write_calibration(cal, CALIBRATION, fresh_recs,
+                              RESULTS / f"uncertainty_records_check{a.calibrate_on}.json")
         return
     if a.records:
         recs = json.loads(Path(a.records).read_text())
@@ -378,12 +382,7 @@ def main():
     print(f"\n{len(recs)} records, {sum(r['status'] == 'ok' for r in recs)} ran; "
           f"{time.perf_counter() - t0:.0f} s")
     if a.write:
-        out = CALIBRATION
-        out.write_text(json.dumps(cal.to_dict(), indent=1, sort_keys=True) + "\n")
-        res = ROOT / "benchmarks" / "results"
-        res.mkdir(exist_ok=True)
-        (res / "uncertainty_records.json").write_text(json.dumps(recs, indent=0) + "\n")
-        print(f"-> {out}")
+        write_calibration(cal, CALIBRATION, recs, RESULTS / "uncertainty_records.json")
 
 
 if __name__ == "__main__":
